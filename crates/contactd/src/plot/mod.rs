@@ -1,0 +1,1 @@
+//! Plots with plotters and a bundled font, so no system fonts are needed.
