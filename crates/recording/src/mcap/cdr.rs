@@ -1,0 +1,373 @@
+//! Hand-written XCDR1 little-endian (`CDR_LE`) for the three ROS 2 types we record.
+//!
+//! Alignment is relative to the first byte after the 4-byte encapsulation header, as the ROS 2
+//! RMW layers and `mcap_ros2` expect: primitives align to their own size (f64 to 8).
+
+/// `00 01 00 00`: CDR, little endian, no options.
+const ENCAPSULATION: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// A `std_msgs/Header` (stamp + frame id).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Header {
+    pub sec: i32,
+    pub nanosec: u32,
+    pub frame_id: String,
+}
+
+impl Header {
+    /// The header stamp for `ns` since the epoch (times beyond year 2038 saturate `sec`).
+    pub(crate) fn from_ns(ns: u64, frame_id: &str) -> Header {
+        Header {
+            sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX),
+            nanosec: (ns % 1_000_000_000) as u32,
+            frame_id: frame_id.to_string(),
+        }
+    }
+
+    /// Nanoseconds of the stamp; `None` for a negative stamp or nanosec >= 1e9.
+    pub(crate) fn ns(&self) -> Option<u64> {
+        if self.sec < 0 || self.nanosec >= 1_000_000_000 {
+            return None;
+        }
+        Some(self.sec as u64 * 1_000_000_000 + u64::from(self.nanosec))
+    }
+}
+
+/// Serialises into a reusable buffer.
+pub(crate) struct CdrWriter<'a> {
+    buf: &'a mut Vec<u8>,
+}
+
+impl<'a> CdrWriter<'a> {
+    pub(crate) fn new(buf: &'a mut Vec<u8>) -> Self {
+        buf.clear();
+        buf.extend_from_slice(&ENCAPSULATION);
+        CdrWriter { buf }
+    }
+    fn align(&mut self, n: usize) {
+        let pos = self.buf.len() - ENCAPSULATION.len();
+        let pad = (n - pos % n) % n;
+        self.buf.extend(std::iter::repeat_n(0u8, pad));
+    }
+    pub(crate) fn u32(&mut self, v: u32) {
+        self.align(4);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    pub(crate) fn i32(&mut self, v: i32) {
+        self.align(4);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    pub(crate) fn f64(&mut self, v: f64) {
+        self.align(8);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    pub(crate) fn string(&mut self, s: &str) {
+        self.u32(s.len() as u32 + 1);
+        self.buf.extend_from_slice(s.as_bytes());
+        self.buf.push(0);
+    }
+    pub(crate) fn header(&mut self, h: &Header) {
+        self.i32(h.sec);
+        self.u32(h.nanosec);
+        self.string(&h.frame_id);
+    }
+    pub(crate) fn f64_seq(&mut self, vs: &[f64]) {
+        self.u32(vs.len() as u32);
+        for &v in vs {
+            self.f64(v);
+        }
+    }
+}
+
+/// Reads CDR; every method returns an error text naming the byte offset instead of panicking.
+pub(crate) struct CdrReader<'a> {
+    data: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> CdrReader<'a> {
+    pub(crate) fn new(data: &'a [u8]) -> Result<Self, String> {
+        match data.get(..4) {
+            Some(&[0x00, 0x01, _, _]) => Ok(CdrReader {
+                data: &data[4..],
+                pos: 0,
+            }),
+            Some(other) => Err(format!(
+                "encapsulation {other:02x?} is not CDR_LE (00 01 00 00)"
+            )),
+            None => Err(format!("{} bytes: too short for a CDR message", data.len())),
+        }
+    }
+    fn take(&mut self, align: usize, n: usize) -> Result<&'a [u8], String> {
+        let start = self.pos.div_ceil(align) * align;
+        let end = start
+            .checked_add(n)
+            .filter(|&e| e <= self.data.len())
+            .ok_or_else(|| {
+                format!(
+                    "payload ends at byte {} but {n} more bytes are needed at byte {}",
+                    self.data.len() + 4,
+                    start + 4
+                )
+            })?;
+        self.pos = end;
+        Ok(&self.data[start..end])
+    }
+    pub(crate) fn u32(&mut self) -> Result<u32, String> {
+        let b = self.take(4, 4)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    pub(crate) fn i32(&mut self) -> Result<i32, String> {
+        let b = self.take(4, 4)?;
+        Ok(i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    pub(crate) fn f64(&mut self) -> Result<f64, String> {
+        let b = self.take(8, 8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(b);
+        Ok(f64::from_le_bytes(a))
+    }
+    pub(crate) fn string(&mut self) -> Result<String, String> {
+        let at = self.pos + 4;
+        let len = self.u32()? as usize;
+        if len == 0 {
+            return Err(format!("string at byte {at} has length 0 (no terminator)"));
+        }
+        let b = self.take(1, len)?;
+        Ok(String::from_utf8_lossy(&b[..len - 1]).into_owned())
+    }
+    pub(crate) fn header(&mut self) -> Result<Header, String> {
+        Ok(Header {
+            sec: self.i32()?,
+            nanosec: self.u32()?,
+            frame_id: self.string()?,
+        })
+    }
+    pub(crate) fn f64_seq(&mut self, out: &mut Vec<f64>) -> Result<(), String> {
+        let n = self.u32()? as usize;
+        if n > self.data.len() / 8 + 1 {
+            return Err(format!("sequence length {n} exceeds the payload"));
+        }
+        out.clear();
+        for _ in 0..n {
+            out.push(self.f64()?);
+        }
+        Ok(())
+    }
+    fn string_seq(&mut self) -> Result<Vec<String>, String> {
+        let n = self.u32()? as usize;
+        if n > self.data.len() / 5 + 1 {
+            return Err(format!("sequence length {n} exceeds the payload"));
+        }
+        (0..n).map(|_| self.string()).collect()
+    }
+}
+
+/// `geometry_msgs/msg/WrenchStamped`.
+pub(crate) fn encode_wrench(buf: &mut Vec<u8>, h: &Header, w: &[f64; 6]) {
+    let mut c = CdrWriter::new(buf);
+    c.header(h);
+    for &v in w {
+        c.f64(v);
+    }
+}
+
+pub(crate) fn decode_wrench(data: &[u8]) -> Result<(Header, [f64; 6]), String> {
+    let mut c = CdrReader::new(data)?;
+    let h = c.header()?;
+    let mut w = [0.0; 6];
+    for v in &mut w {
+        *v = c.f64()?;
+    }
+    Ok((h, w))
+}
+
+/// `geometry_msgs/msg/PoseStamped` from a 3x4 row-major frame (rotation → unit quaternion).
+pub(crate) fn encode_pose(buf: &mut Vec<u8>, h: &Header, frame: &[f64; 12]) {
+    let q = quat_from_matrix(frame);
+    let mut c = CdrWriter::new(buf);
+    c.header(h);
+    c.f64(frame[3]);
+    c.f64(frame[7]);
+    c.f64(frame[11]);
+    for v in q {
+        c.f64(v);
+    }
+}
+
+pub(crate) fn decode_pose(data: &[u8]) -> Result<(Header, [f64; 12]), String> {
+    let mut c = CdrReader::new(data)?;
+    let h = c.header()?;
+    let p = [c.f64()?, c.f64()?, c.f64()?];
+    let q = [c.f64()?, c.f64()?, c.f64()?, c.f64()?];
+    let r = matrix_from_quat(q);
+    Ok((
+        h,
+        [
+            r[0], r[1], r[2], p[0], r[3], r[4], r[5], p[1], r[6], r[7], r[8], p[2],
+        ],
+    ))
+}
+
+/// `sensor_msgs/msg/JointState` with names, positions and empty velocity/effort.
+pub(crate) fn encode_joints(buf: &mut Vec<u8>, h: &Header, names: &[String], q: &[f64; 7]) {
+    let mut c = CdrWriter::new(buf);
+    c.header(h);
+    c.u32(names.len() as u32);
+    for n in names {
+        c.string(n);
+    }
+    c.f64_seq(q);
+    c.f64_seq(&[]);
+    c.f64_seq(&[]);
+}
+
+pub(crate) fn decode_joints(data: &[u8]) -> Result<(Header, [f64; 7]), String> {
+    let mut c = CdrReader::new(data)?;
+    let h = c.header()?;
+    let _names = c.string_seq()?;
+    let mut pos = Vec::new();
+    c.f64_seq(&mut pos)?;
+    let q: [f64; 7] = pos
+        .as_slice()
+        .try_into()
+        .map_err(|_| format!("position has {} values, expected 7", pos.len()))?;
+    Ok((h, q))
+}
+
+/// Shepperd's method: numerically stable for every rotation; `[x, y, z, w]`, `w >= 0`.
+fn quat_from_matrix(f: &[f64; 12]) -> [f64; 4] {
+    let (m00, m01, m02) = (f[0], f[1], f[2]);
+    let (m10, m11, m12) = (f[4], f[5], f[6]);
+    let (m20, m21, m22) = (f[8], f[9], f[10]);
+    let tr = m00 + m11 + m22;
+    let q = if tr > 0.0 {
+        let s = (tr + 1.0).sqrt() * 2.0;
+        [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
+    } else if m00 > m11 && m00 > m22 {
+        let s = (1.0 + m00 - m11 - m22).sqrt() * 2.0;
+        [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
+    } else if m11 > m22 {
+        let s = (1.0 + m11 - m00 - m22).sqrt() * 2.0;
+        [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
+    } else {
+        let s = (1.0 + m22 - m00 - m11).sqrt() * 2.0;
+        [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
+    };
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
+    if n > 0.0 && n.is_finite() {
+        q.map(|v| sign * v / n)
+    } else {
+        [0.0, 0.0, 0.0, 1.0]
+    }
+}
+
+fn matrix_from_quat(q: [f64; 4]) -> [f64; 9] {
+    let [x, y, z, w] = q;
+    [
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - z * w),
+        2.0 * (x * z + y * w),
+        2.0 * (x * y + z * w),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - x * w),
+        2.0 * (x * z - y * w),
+        2.0 * (y * z + x * w),
+        1.0 - 2.0 * (x * x + y * y),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrench_layout_matches_xcdr1_alignment() {
+        let mut buf = Vec::new();
+        let h = Header {
+            sec: 1,
+            nanosec: 2,
+            frame_id: "ab".into(),
+        };
+        encode_wrench(&mut buf, &h, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        // Body: sec 4 + nsec 4 + len 4 + "ab\0" 3 = 15, padded to 16 (8-aligned relative to the
+        // byte after the encapsulation), then 48 bytes of f64.
+        assert_eq!(&buf[..4], &[0, 1, 0, 0]);
+        assert_eq!(&buf[12..16], &3u32.to_le_bytes());
+        assert_eq!(&buf[16..19], b"ab\0");
+        assert_eq!(buf.len(), 4 + 16 + 48);
+        assert_eq!(buf[19], 0);
+        assert_eq!(&buf[20..28], &1.0f64.to_le_bytes());
+        let (h2, w) = decode_wrench(&buf).unwrap();
+        assert_eq!(h2, h);
+        assert_eq!(w, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    }
+
+    #[test]
+    fn truncated_or_foreign_payloads_are_errors() {
+        let mut buf = Vec::new();
+        encode_wrench(&mut buf, &Header::from_ns(5, "f"), &[0.0; 6]);
+        for n in 0..buf.len() {
+            assert!(decode_wrench(&buf[..n]).is_err(), "len {n}");
+        }
+        let mut be = buf.clone();
+        be[1] = 0;
+        assert!(decode_wrench(&be).unwrap_err().contains("CDR_LE"));
+    }
+
+    #[test]
+    fn pose_round_trips_orthonormal_frames() {
+        // 120 degrees about (1,1,1)/sqrt3 permutes the axes; plus a small generic rotation.
+        let frames = [
+            [0.0, 0.0, 1.0, 0.1, 1.0, 0.0, 0.0, 0.2, 0.0, 1.0, 0.0, 0.3],
+            [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.5],
+            {
+                let (a, b): (f64, f64) = (0.3, -1.2);
+                [
+                    a.cos(),
+                    -a.sin(),
+                    0.0,
+                    1.0,
+                    a.sin() * b.cos(),
+                    a.cos() * b.cos(),
+                    -b.sin(),
+                    2.0,
+                    a.sin() * b.sin(),
+                    a.cos() * b.sin(),
+                    b.cos(),
+                    3.0,
+                ]
+            },
+        ];
+        for f in frames {
+            let mut buf = Vec::new();
+            encode_pose(&mut buf, &Header::from_ns(1, "base"), &f);
+            let (_, back) = decode_pose(&buf).unwrap();
+            for k in 0..12 {
+                assert!(
+                    (back[k] - f[k]).abs() < 1e-12,
+                    "{k}: {} vs {}",
+                    back[k],
+                    f[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn joints_round_trip_exactly() {
+        let names: Vec<String> = (1..=7).map(|i| format!("lwr_a{i}")).collect();
+        let q = [0.1, -0.2, 0.3, 1.0 / 3.0, 5.0, -6.0, 7.5];
+        let mut buf = Vec::new();
+        encode_joints(
+            &mut buf,
+            &Header::from_ns(3_000_000_001, "base"),
+            &names,
+            &q,
+        );
+        let (h, back) = decode_joints(&buf).unwrap();
+        assert_eq!(h.ns(), Some(3_000_000_001));
+        assert_eq!(back, q);
+    }
+}
