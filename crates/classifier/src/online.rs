@@ -1,0 +1,217 @@
+//! The per-sample classifier the daemon runs.
+//!
+//! [`OnlineClassifier::step`] does, for one wrench sample and without allocating: causal tare
+//! (if the model has one), standardisation, each phase's mixture log-likelihood through a
+//! `contactd_gmm::Scorer`, Bayesian posteriors with the model's priors (log-sum-exp), the raw
+//! decision (maximum posterior) with its margin, and one step of the left-to-right forward
+//! filter ([`crate::filter`]) with its decision and margin. A non-finite wrench gives
+//! `valid = false` and leaves all state (tare, filter) untouched. Deterministic: the same
+//! samples give bit-identical outputs.
+
+use crate::features::{Scaling, Tare, is_finite};
+use crate::filter::ForwardFilter;
+use crate::model::Model;
+use crate::{DIM, MAX_PHASES};
+use contactd_gmm::Scorer;
+use contactd_recording::Run;
+
+/// Margins are capped here, so they stay finite (and JSON-safe) when the runner-up has zero
+/// probability.
+pub const MARGIN_CAP: f64 = 1e6;
+
+/// The classifier's answer for one sample. Indices are 0-based into [`Model::phases`]
+/// (phase label = index + 1); entries beyond `n_phases` are zero.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Output {
+    /// Number of phases in use.
+    pub n_phases: u8,
+    /// Per-phase mixture log-likelihood `ln p(x | phase)` (standardised units).
+    pub log_likelihood: [f64; MAX_PHASES],
+    /// Per-sample Bayesian posterior (sums to 1).
+    pub posterior: [f64; MAX_PHASES],
+    /// Posterior of the forward filter (sums to 1).
+    pub posterior_filtered: [f64; MAX_PHASES],
+    /// Index of the maximum posterior.
+    pub decision: u8,
+    /// Index of the maximum filtered posterior.
+    pub decision_filtered: u8,
+    /// `ln` posterior odds of the best against the second phase (log-likelihood difference for
+    /// equal priors), ≥ 0, capped at [`MARGIN_CAP`].
+    pub margin: f64,
+    /// Same for the filtered posterior.
+    pub margin_filtered: f64,
+    /// False when the wrench was not finite (or no phase gave a finite likelihood); then the
+    /// other fields are not meaningful and the state did not change.
+    pub valid: bool,
+}
+
+/// Runs a [`Model`] sample by sample. `Clone + Send`; allocates only in [`OnlineClassifier::new`].
+#[derive(Clone)]
+pub struct OnlineClassifier {
+    n: usize,
+    scorers: Vec<Scorer>,
+    log_prior: [f64; MAX_PHASES],
+    scaling: Scaling,
+    tare: Tare,
+    filter: ForwardFilter,
+}
+
+impl std::fmt::Debug for OnlineClassifier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnlineClassifier")
+            .field("n_phases", &self.n)
+            .field("scaling", &self.scaling)
+            .field("filter", &self.filter)
+            .finish_non_exhaustive()
+    }
+}
+
+impl OnlineClassifier {
+    /// Builds the scorers and the filter for `model`.
+    pub fn new(model: &Model) -> OnlineClassifier {
+        let n = model.n_phases().min(MAX_PHASES);
+        let mut log_prior = [0.0; MAX_PHASES];
+        for (dst, &p) in log_prior.iter_mut().zip(&model.priors().values) {
+            *dst = p.ln();
+        }
+        OnlineClassifier {
+            n,
+            scorers: model
+                .mixtures()
+                .iter()
+                .take(n)
+                .map(|g| g.scorer())
+                .collect(),
+            log_prior,
+            scaling: model.scaling().clone(),
+            tare: Tare::new(model.scaling().tare_s, model.sample_rate_hz()),
+            filter: ForwardFilter::new(model.filter()),
+        }
+    }
+
+    /// Number of phases.
+    pub fn n_phases(&self) -> usize {
+        self.n
+    }
+
+    /// Classifies one sample (natural order fx fy fz tx ty tz, N and N m) into `out`.
+    pub fn step(&mut self, wrench: &[f64; 6], out: &mut Output) {
+        let n = self.n;
+        out.n_phases = n as u8;
+        if !is_finite(wrench) {
+            out.valid = false;
+            return;
+        }
+        let mut x = *wrench;
+        // The tare is updated on a copy and committed only when the sample is used.
+        let mut tare = self.tare;
+        tare.apply(&mut x);
+        self.scaling.apply(&mut x);
+        let mut ll = [f64::NEG_INFINITY; MAX_PHASES];
+        let mut lp = [f64::NEG_INFINITY; MAX_PHASES];
+        let mut max = f64::NEG_INFINITY;
+        for k in 0..n {
+            let l = self.scorers[k].log_likelihood(&x[..DIM]);
+            // NaN (should not happen for finite input) counts as impossible.
+            let l = if l.is_nan() { f64::NEG_INFINITY } else { l };
+            ll[k] = l;
+            lp[k] = l + self.log_prior[k];
+            if lp[k] > max {
+                max = lp[k];
+            }
+        }
+        if !max.is_finite() {
+            out.valid = false;
+            return;
+        }
+        self.tare = tare;
+        let mut z = 0.0;
+        for k in 0..n {
+            let e = (lp[k] - max).exp();
+            out.posterior[k] = e;
+            z += e;
+        }
+        let inv = 1.0 / z;
+        for k in 0..n {
+            out.posterior[k] *= inv;
+        }
+        for k in n..MAX_PHASES {
+            out.posterior[k] = 0.0;
+            out.posterior_filtered[k] = 0.0;
+        }
+        out.log_likelihood = ll;
+        for v in &mut out.log_likelihood[n..] {
+            *v = 0.0;
+        }
+        let (d, m) = best_two(&lp[..n]);
+        out.decision = d as u8;
+        out.margin = m.min(MARGIN_CAP);
+        self.filter.step(&ll[..n], &mut out.posterior_filtered[..n]);
+        let mut lf = [f64::NEG_INFINITY; MAX_PHASES];
+        for k in 0..n {
+            lf[k] = out.posterior_filtered[k].ln();
+        }
+        let (df, mf) = best_two(&lf[..n]);
+        out.decision_filtered = df as u8;
+        out.margin_filtered = mf.min(MARGIN_CAP);
+        out.valid = true;
+    }
+
+    /// Advances the filter over `missing` samples that never arrived (prediction only).
+    pub fn skip(&mut self, missing: u32) {
+        self.filter.skip(missing);
+    }
+
+    /// Starts over: filter back to its initial belief, tare window restarted.
+    pub fn reset(&mut self) {
+        self.filter.reset();
+        self.tare.reset();
+    }
+}
+
+/// Index of the largest value and its lead over the second largest (first index wins ties).
+#[inline]
+fn best_two(v: &[f64]) -> (usize, f64) {
+    let mut best = 0;
+    for k in 1..v.len() {
+        if v[k] > v[best] {
+            best = k;
+        }
+    }
+    let mut second = f64::NEG_INFINITY;
+    for (k, &x) in v.iter().enumerate() {
+        if k != best && x > second {
+            second = x;
+        }
+    }
+    let m = v[best] - second;
+    (best, if m.is_nan() { 0.0 } else { m })
+}
+
+/// Classifies a whole run exactly as the daemon would, sample by sample from a fresh
+/// classifier.
+pub fn classify_run(model: &Model, run: &Run) -> Vec<Output> {
+    let mut c = OnlineClassifier::new(model);
+    let mut out = Output::default();
+    run.wrench
+        .iter()
+        .map(|w| {
+            c.step(w, &mut out);
+            out
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::best_two;
+
+    #[test]
+    fn best_two_picks_first_on_ties_and_handles_inf() {
+        assert_eq!(best_two(&[1.0, 3.0, 2.0]), (1, 1.0));
+        assert_eq!(best_two(&[2.0, 2.0]), (0, 0.0));
+        let (b, m) = best_two(&[0.0, f64::NEG_INFINITY]);
+        assert_eq!(b, 0);
+        assert!(m.is_infinite());
+    }
+}

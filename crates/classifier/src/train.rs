@@ -1,0 +1,836 @@
+//! Training: the phase bank, DSM selection by cross-validation, and the filter parameters.
+//!
+//! Selection (the paper's "distribution similarity measure", done honestly): every candidate
+//! mixture configuration (M, covariance type, `reg_covar`) is scored by its classification
+//! success rate (CSR) under leave-one-run-out cross-validation over the training runs, or on
+//! explicit validation runs. Each fold fits its scaling, mixtures and phase durations on its own
+//! fitting runs only; test runs are not an argument here at all. For each configuration and
+//! fold the held-out log-likelihoods are computed once, and the filter grid (leak × tempering)
+//! is scored on them, so the filter parameters come from the same cross-validation. The best
+//! configuration wins (ties → smaller M, then full before diag, then smaller `reg_covar`); the
+//! whole table goes into the report. The final mixtures are then fitted on all training runs.
+//!
+//! Search ([`Search`]): `Grid` scores every M = 1..=m_max × covariance × `reg_covar`.
+//! `Staged` (the default, to keep 2-core training fast) first sweeps M = 1..=m_max with full
+//! covariance and the middle `reg_covar`, then refines the best `refine` values of M over every
+//! covariance type and `reg_covar`.
+//!
+//! Fits run in parallel (rayon) over folds × configurations × phases; each fit has its own seed
+//! (`seed + phase index`) and results are collected in a fixed order, so the same inputs and
+//! seed give the same model regardless of thread count.
+
+use crate::bank::{Bank, EmOptions, confusion, decide_filtered, fit_phase};
+use crate::cv::{self, RunRef};
+use crate::data::{FitData, Prepared, phase_names, rate_of};
+use crate::error::ClassifierError;
+use crate::filter::{FilterParams, LEAK_RANGE, TEMPERING_RANGE, stay_from_durations};
+use crate::metrics::Confusion;
+use crate::model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
+use contactd_gmm::Gmm;
+use contactd_recording::Run;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// How the configuration space is searched.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Search {
+    /// Every M × covariance × reg_covar.
+    Grid,
+    /// M sweep on full covariance with the middle reg_covar, then the best `refine` values of M
+    /// over the whole covariance × reg_covar grid.
+    Staged {
+        /// How many values of M to refine.
+        refine: usize,
+    },
+}
+
+/// Which CV score picks the mixture configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SelectBy {
+    /// Per-sample CSR (the paper's criterion).
+    Raw,
+    /// CSR after the temporal filter (with its best CV parameters).
+    Filtered,
+}
+
+/// Training configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Largest M of the sweep.
+    pub m_max: usize,
+    /// Skip the mixture search and use this configuration (the filter is still chosen by CV
+    /// when possible).
+    pub fixed: Option<MixtureConfig>,
+    /// Covariance types of the sweep.
+    pub covariances: Vec<Covariance>,
+    /// `reg_covar` values of the sweep (standardised units).
+    pub reg_grid: Vec<f64>,
+    /// Search strategy.
+    pub search: Search,
+    /// Filter leak values tried.
+    pub leak_grid: Vec<f64>,
+    /// Filter tempering values tried.
+    pub tempering_grid: Vec<f64>,
+    /// Criterion for the mixture configuration.
+    pub select_by: SelectBy,
+    /// Class priors.
+    pub priors: PriorKind,
+    /// Tare window (s); 0 = off.
+    pub tare_s: f64,
+    /// EM iteration cap.
+    pub max_iter: usize,
+    /// EM tolerance on the mean log-likelihood.
+    pub tol: f64,
+    /// EM restarts.
+    pub n_init: usize,
+    /// Seed.
+    pub seed: u64,
+    /// At most this many samples per phase and fit (deterministic thinning; 0 = all).
+    pub max_fit_samples: usize,
+    /// Worker threads (0 = rayon's default).
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            m_max: 20,
+            fixed: None,
+            covariances: vec![Covariance::Full, Covariance::Diag],
+            reg_grid: vec![1e-6, 1e-4, 1e-3],
+            search: Search::Staged { refine: 3 },
+            leak_grid: vec![1e-6, 1e-4, 1e-3, 1e-2],
+            tempering_grid: vec![0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
+            select_by: SelectBy::Raw,
+            priors: PriorKind::Equal,
+            tare_s: 0.0,
+            max_iter: 100,
+            tol: 1e-3,
+            n_init: 1,
+            seed: 0,
+            max_fit_samples: 0,
+            threads: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks ranges; the error names the key.
+    ///
+    /// # Errors
+    /// [`ClassifierError::Config`].
+    pub fn validate(&self) -> Result<(), ClassifierError> {
+        let bad = |key: &'static str, value: String, expected: &str| {
+            Err(ClassifierError::Config {
+                key,
+                value,
+                expected: expected.into(),
+            })
+        };
+        if self.fixed.is_none() && !(1..=64).contains(&self.m_max) {
+            return bad("m_max", self.m_max.to_string(), "1..=64");
+        }
+        if let Some(f) = &self.fixed {
+            if !(1..=64).contains(&f.n_components) {
+                return bad("fixed.n_components", f.n_components.to_string(), "1..=64");
+            }
+            if !(f.reg_covar.is_finite() && f.reg_covar >= 0.0) {
+                return bad("fixed.reg_covar", f.reg_covar.to_string(), "finite ≥ 0");
+            }
+        }
+        if self.covariances.is_empty() {
+            return bad("covariances", "[]".into(), "at least one of full, diag");
+        }
+        if self.reg_grid.is_empty() || self.reg_grid.iter().any(|r| !(r.is_finite() && *r >= 0.0)) {
+            return bad(
+                "reg_grid",
+                format!("{:?}", self.reg_grid),
+                "non-empty, finite ≥ 0",
+            );
+        }
+        if let Search::Staged { refine } = self.search
+            && refine == 0
+        {
+            return bad("search.refine", "0".into(), "≥ 1");
+        }
+        if self.leak_grid.is_empty()
+            || self
+                .leak_grid
+                .iter()
+                .any(|l| !(*l >= LEAK_RANGE.0 && *l <= LEAK_RANGE.1))
+        {
+            return bad(
+                "leak_grid",
+                format!("{:?}", self.leak_grid),
+                &format!("non-empty, each in [{:e}, {}]", LEAK_RANGE.0, LEAK_RANGE.1),
+            );
+        }
+        if self.tempering_grid.is_empty()
+            || self
+                .tempering_grid
+                .iter()
+                .any(|t| !(*t >= TEMPERING_RANGE.0 && *t <= TEMPERING_RANGE.1))
+        {
+            return bad(
+                "tempering_grid",
+                format!("{:?}", self.tempering_grid),
+                &format!(
+                    "non-empty, each in [{}, {}]",
+                    TEMPERING_RANGE.0, TEMPERING_RANGE.1
+                ),
+            );
+        }
+        if !(self.tare_s.is_finite() && (0.0..=60.0).contains(&self.tare_s)) {
+            return bad("tare_s", self.tare_s.to_string(), "0..=60 s");
+        }
+        if self.max_iter == 0 {
+            return bad("max_iter", "0".into(), "≥ 1");
+        }
+        if !(self.tol.is_finite() && self.tol > 0.0) {
+            return bad("tol", self.tol.to_string(), "finite > 0");
+        }
+        if self.n_init == 0 {
+            return bad("n_init", "0".into(), "≥ 1");
+        }
+        Ok(())
+    }
+
+    fn em(&self) -> EmOptions {
+        EmOptions {
+            max_iter: self.max_iter,
+            tol: self.tol,
+            n_init: self.n_init,
+            seed: self.seed,
+        }
+    }
+}
+
+/// One row of the CV table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CvRow {
+    /// The configuration.
+    pub config: MixtureConfig,
+    /// Search stage that scored it (1 or 2; 0 = fixed).
+    pub stage: u8,
+    /// Pooled CV CSR of the raw decisions (0..1), `None` if a fit failed.
+    pub cv_csr: Option<f64>,
+    /// Pooled CV CSR after the filter with the best (leak, tempering) for this configuration.
+    pub cv_csr_filtered: Option<f64>,
+    /// That leak.
+    pub leak: Option<f64>,
+    /// That tempering.
+    pub tempering: Option<f64>,
+    /// Summed fitting time of every fold and phase (CPU seconds of EM, single-threaded each).
+    pub fit_time_s: f64,
+    /// The first failure, if any.
+    pub error: Option<String>,
+}
+
+/// One fold as it was run (names of the runs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FoldReport {
+    /// Runs the fold fitted on.
+    pub fit: Vec<String>,
+    /// Runs the fold scored on.
+    pub score: Vec<String>,
+}
+
+/// CV CSR of one filter setting for the selected configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FilterRow {
+    /// Leak.
+    pub leak: f64,
+    /// Tempering.
+    pub tempering: f64,
+    /// Pooled CV CSR after the filter.
+    pub cv_csr_filtered: f64,
+}
+
+/// What training did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainReport {
+    /// The configuration used.
+    pub config: TrainConfig,
+    /// Phase names.
+    pub phases: Vec<String>,
+    /// Training run names.
+    pub train_runs: Vec<String>,
+    /// Validation run names.
+    pub val_runs: Vec<String>,
+    /// Sample rate (Hz) of the training runs.
+    pub sample_rate_hz: f64,
+    /// The folds.
+    pub folds: Vec<FoldReport>,
+    /// Every configuration scored, in search order.
+    pub table: Vec<CvRow>,
+    /// The chosen configuration.
+    pub selected: MixtureConfig,
+    /// Its CV CSR (raw), if CV ran.
+    pub selected_cv_csr: Option<f64>,
+    /// Its CV CSR after the filter, if CV ran.
+    pub selected_cv_csr_filtered: Option<f64>,
+    /// The filter grid on the chosen configuration.
+    pub filter_table: Vec<FilterRow>,
+    /// The filter parameters of the model.
+    pub filter: FilterParams,
+    /// Wall time of the cross-validated search (s).
+    pub time_cv_s: f64,
+    /// Wall time of the final fit (s).
+    pub time_final_s: f64,
+    /// Wall time of the whole training (s).
+    pub time_total_s: f64,
+    /// Things worth knowing (e.g. no CV possible, rates differ).
+    pub warnings: Vec<String>,
+}
+
+/// Progress of a training, for a progress bar.
+#[derive(Clone, Copy, Debug)]
+pub struct Progress {
+    /// Fits done so far.
+    pub done: usize,
+    /// Fits planned so far (grows when stage 2 is planned).
+    pub total: usize,
+}
+
+/// Trains without progress reporting; see [`train_with_progress`].
+///
+/// # Errors
+/// See [`train_with_progress`].
+pub fn train(
+    cfg: &TrainConfig,
+    train_runs: &[Run],
+    val_runs: Option<&[Run]>,
+) -> Result<(Model, TrainReport), ClassifierError> {
+    train_with_progress(cfg, train_runs, val_runs, &|_| {})
+}
+
+/// Everything a CV search needs, prepared once.
+struct CvContext<'a> {
+    phases: &'a [String],
+    train: &'a [Prepared],
+    val: &'a [Prepared],
+    folds: Vec<cv::Fold>,
+    fold_data: Vec<FitData>,
+    cfg: &'a TrainConfig,
+    rate: f64,
+}
+
+struct Scored {
+    row: CvRow,
+    /// Per filter grid point (leak-major), the pooled filtered confusion.
+    filter_csr: Vec<f64>,
+}
+
+impl CvContext<'_> {
+    fn scored_run(&self, r: RunRef) -> &Prepared {
+        match r {
+            RunRef::Train(i) => &self.train[i],
+            RunRef::Val(i) => &self.val[i],
+        }
+    }
+
+    fn grid(&self) -> Vec<(f64, f64)> {
+        let mut g = Vec::new();
+        for &l in &self.cfg.leak_grid {
+            for &t in &self.cfg.tempering_grid {
+                g.push((l, t));
+            }
+        }
+        g
+    }
+
+    fn log_prior(&self, data: &FitData) -> Vec<f64> {
+        log_priors(self.cfg.priors, &data.fractions)
+    }
+
+    /// Scores a list of configurations; fits run in parallel over (config, fold, phase).
+    fn score(&self, configs: &[MixtureConfig], stage: u8, tick: &(dyn Fn() + Sync)) -> Vec<Scored> {
+        let n = self.phases.len();
+        let nf = self.folds.len();
+        let em = self.cfg.em();
+        let jobs: Vec<(usize, usize, usize)> = (0..configs.len())
+            .flat_map(|c| (0..nf).flat_map(move |f| (0..n).map(move |k| (c, f, k))))
+            .collect();
+        let fits: Vec<(Result<Gmm, ClassifierError>, f64)> = jobs
+            .par_iter()
+            .map(|&(c, f, k)| {
+                let t0 = Instant::now();
+                let r = fit_phase(&self.fold_data[f], k, &configs[c], &em, &self.phases[k]);
+                tick();
+                (r, t0.elapsed().as_secs_f64())
+            })
+            .collect();
+        let grid = self.grid();
+        // Per (config, fold): the bank, then scores of the fold's held-out runs.
+        let per_cf: Vec<(usize, usize)> = (0..configs.len())
+            .flat_map(|c| (0..nf).map(move |f| (c, f)))
+            .collect();
+        let evals: Vec<Result<(Confusion, Vec<Confusion>), String>> = per_cf
+            .par_iter()
+            .map(|&(c, f)| {
+                let base = (c * nf + f) * n;
+                let mut mixtures = Vec::with_capacity(n);
+                for k in 0..n {
+                    match &fits[base + k].0 {
+                        Ok(g) => mixtures.push(g.clone()),
+                        Err(e) => return Err(e.to_string()),
+                    }
+                }
+                let data = &self.fold_data[f];
+                let bank = Bank {
+                    scaling: data.scaling.clone(),
+                    mixtures,
+                    log_prior: self.log_prior(data),
+                };
+                let mut raw = Confusion::new(self.phases);
+                let mut filt = vec![Confusion::new(self.phases); grid.len()];
+                for &r in &self.folds[f].score {
+                    let run = self.scored_run(r);
+                    let scores = bank.score(run);
+                    raw.merge(&confusion(self.phases, &run.labels, &bank.decide(&scores)));
+                    for (g, &(leak, tempering)) in grid.iter().enumerate() {
+                        let p = fold_filter(data, leak, tempering);
+                        filt[g].merge(&confusion(
+                            self.phases,
+                            &run.labels,
+                            &decide_filtered(&p, &scores),
+                        ));
+                    }
+                }
+                Ok((raw, filt))
+            })
+            .collect();
+        (0..configs.len())
+            .map(|c| {
+                let fit_time_s: f64 = (0..nf * n).map(|j| fits[c * nf * n + j].1).sum();
+                let mut raw = Confusion::new(self.phases);
+                let mut filt = vec![Confusion::new(self.phases); grid.len()];
+                let mut error = None;
+                for f in 0..nf {
+                    match &evals[c * nf + f] {
+                        Ok((r, fl)) => {
+                            raw.merge(r);
+                            for (a, b) in filt.iter_mut().zip(fl) {
+                                a.merge(b);
+                            }
+                        }
+                        Err(e) => {
+                            if error.is_none() {
+                                error = Some(e.clone());
+                            }
+                        }
+                    }
+                }
+                if error.is_some() {
+                    return Scored {
+                        row: CvRow {
+                            config: configs[c],
+                            stage,
+                            cv_csr: None,
+                            cv_csr_filtered: None,
+                            leak: None,
+                            tempering: None,
+                            fit_time_s,
+                            error,
+                        },
+                        filter_csr: vec![],
+                    };
+                }
+                let filter_csr: Vec<f64> = filt.iter().map(Confusion::csr).collect();
+                let best = best_index(&filter_csr);
+                Scored {
+                    row: CvRow {
+                        config: configs[c],
+                        stage,
+                        cv_csr: Some(raw.csr()),
+                        cv_csr_filtered: Some(filter_csr[best]),
+                        leak: Some(grid[best].0),
+                        tempering: Some(grid[best].1),
+                        fit_time_s,
+                        error: None,
+                    },
+                    filter_csr,
+                }
+            })
+            .collect()
+    }
+}
+
+/// First index of the maximum (earlier grid points win ties: smaller leak, then smaller τ).
+fn best_index(v: &[f64]) -> usize {
+    let mut b = 0;
+    for i in 1..v.len() {
+        if v[i] > v[b] + 1e-12 {
+            b = i;
+        }
+    }
+    b
+}
+
+fn fold_filter(data: &FitData, leak: f64, tempering: f64) -> FilterParams {
+    let n = data.mean_duration.len();
+    FilterParams {
+        stay: stay_from_durations(&data.mean_duration),
+        leak,
+        tempering,
+        initial: smoothed_initial(&data.first, leak, n),
+    }
+}
+
+fn smoothed_initial(first: &[f64], leak: f64, n: usize) -> Vec<f64> {
+    let s: f64 = first.iter().sum();
+    if s <= 0.0 {
+        return vec![1.0 / n as f64; n];
+    }
+    first
+        .iter()
+        .map(|f| (1.0 - leak) * f / s + leak / n as f64)
+        .collect()
+}
+
+pub(crate) fn log_priors(kind: PriorKind, fractions: &[f64]) -> Vec<f64> {
+    priors(kind, fractions).iter().map(|p| p.ln()).collect()
+}
+
+fn priors(kind: PriorKind, fractions: &[f64]) -> Vec<f64> {
+    let n = fractions.len();
+    match kind {
+        PriorKind::Equal => vec![1.0 / n as f64; n],
+        PriorKind::Trained => {
+            // Floor so that a phase missing from training keeps a (small) chance.
+            let floored: Vec<f64> = fractions.iter().map(|f| f.max(1e-6)).collect();
+            let s: f64 = floored.iter().sum();
+            floored.iter().map(|f| f / s).collect()
+        }
+    }
+}
+
+/// The selection key: better score first, then smaller M, full before diag, smaller reg.
+fn better(a: &CvRow, b: &CvRow, by: SelectBy) -> bool {
+    let score = |r: &CvRow| match by {
+        SelectBy::Raw => r.cv_csr,
+        SelectBy::Filtered => r.cv_csr_filtered,
+    };
+    match (score(a), score(b)) {
+        (Some(_), None) => true,
+        (None, _) => false,
+        (Some(x), Some(y)) => {
+            if (x - y).abs() > 1e-12 {
+                return x > y;
+            }
+            let ka = (a.config.n_components, a.config.covariance);
+            let kb = (b.config.n_components, b.config.covariance);
+            if ka != kb {
+                return ka < kb;
+            }
+            a.config.reg_covar < b.config.reg_covar
+        }
+    }
+}
+
+/// Trains a model: prepares the runs, runs the search (unless `cfg.fixed`), picks the filter,
+/// fits the final mixtures on all training runs and records everything in the report (also
+/// stored in the model's provenance). `progress` is called after every EM fit.
+///
+/// # Errors
+/// Bad configuration, unlabelled runs, mismatched phases, too few samples of a phase, or every
+/// configuration failing.
+pub fn train_with_progress(
+    cfg: &TrainConfig,
+    train_runs: &[Run],
+    val_runs: Option<&[Run]>,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(Model, TrainReport), ClassifierError> {
+    cfg.validate()?;
+    if cfg.threads > 0 {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.threads)
+            .build()
+            .map_err(|e| ClassifierError::Config {
+                key: "threads",
+                value: cfg.threads.to_string(),
+                expected: format!("a thread count rayon accepts ({e})"),
+            })?;
+        return pool.install(|| train_inner(cfg, train_runs, val_runs, progress));
+    }
+    train_inner(cfg, train_runs, val_runs, progress)
+}
+
+fn train_inner(
+    cfg: &TrainConfig,
+    train_runs: &[Run],
+    val_runs: Option<&[Run]>,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(Model, TrainReport), ClassifierError> {
+    let t_start = Instant::now();
+    if train_runs.is_empty() {
+        return Err(ClassifierError::NoRuns { what: "training" });
+    }
+    let val_runs = val_runs.unwrap_or(&[]);
+    let all_refs: Vec<&Run> = train_runs.iter().collect();
+    let phases = phase_names(&all_refs)?;
+    let n = phases.len();
+    let mut warnings = Vec::new();
+    let rates: Vec<f64> = train_runs.iter().filter_map(rate_of).collect();
+    let rate = rates.first().copied().unwrap_or(100.0);
+    if rates.iter().any(|r| (r - rate).abs() > 0.01 * rate) {
+        warnings.push(format!(
+            "training runs have different sample rates {rates:?}; the filter uses {rate} Hz"
+        ));
+    }
+    let train: Vec<Prepared> = train_runs
+        .iter()
+        .map(|r| Prepared::new(r, &phases, cfg.tare_s, rate, "training"))
+        .collect::<Result<_, _>>()?;
+    let val: Vec<Prepared> = val_runs
+        .iter()
+        .map(|r| Prepared::new(r, &phases, cfg.tare_s, rate, "validation"))
+        .collect::<Result<_, _>>()?;
+
+    let done = AtomicUsize::new(0);
+    let total = AtomicUsize::new(0);
+    let tick = || {
+        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+        progress(Progress {
+            done: d,
+            total: total.load(Ordering::Relaxed),
+        });
+    };
+
+    let plan = cv::plan(train.len(), val.len());
+    let mut table: Vec<CvRow> = Vec::new();
+    let mut folds_report = Vec::new();
+    let mut filter_table = Vec::new();
+    let (selected, best_filter, sel_csr, sel_csr_f) = match plan {
+        None => {
+            let Some(fixed) = cfg.fixed else {
+                return Err(ClassifierError::NothingToValidate {
+                    n_train: train.len(),
+                });
+            };
+            warnings.push(
+                "no cross-validation possible (one training run, no validation runs): default filter parameters"
+                    .into(),
+            );
+            (fixed, None, None, None)
+        }
+        Some(folds) => {
+            for f in &folds {
+                folds_report.push(FoldReport {
+                    fit: f.fit.iter().map(|&i| train[i].name.clone()).collect(),
+                    score: f
+                        .score
+                        .iter()
+                        .map(|r| match *r {
+                            RunRef::Train(i) => train[i].name.clone(),
+                            RunRef::Val(i) => val[i].name.clone(),
+                        })
+                        .collect(),
+                });
+            }
+            let fold_data: Vec<FitData> = folds
+                .iter()
+                .map(|f| {
+                    let refs: Vec<&Prepared> = f.fit.iter().map(|&i| &train[i]).collect();
+                    FitData::new(&refs, n, cfg.tare_s, cfg.max_fit_samples)
+                })
+                .collect::<Result<_, _>>()?;
+            let ctx = CvContext {
+                phases: &phases,
+                train: &train,
+                val: &val,
+                folds,
+                fold_data,
+                cfg,
+                rate,
+            };
+            let nf = ctx.folds.len();
+            let mut scored: Vec<Scored> = Vec::new();
+            let stage1: Vec<MixtureConfig> = match (cfg.fixed, cfg.search) {
+                (Some(f), _) => vec![f],
+                (None, Search::Grid) => full_grid(cfg, 1..=cfg.m_max),
+                (None, Search::Staged { .. }) => {
+                    let reg = cfg.reg_grid[cfg.reg_grid.len() / 2];
+                    let cov = if cfg.covariances.contains(&Covariance::Full) {
+                        Covariance::Full
+                    } else {
+                        cfg.covariances[0]
+                    };
+                    (1..=cfg.m_max)
+                        .map(|m| MixtureConfig {
+                            n_components: m,
+                            covariance: cov,
+                            reg_covar: reg,
+                        })
+                        .collect()
+                }
+            };
+            let stage_no = if cfg.fixed.is_some() { 0 } else { 1 };
+            total.fetch_add(stage1.len() * nf * n, Ordering::Relaxed);
+            scored.extend(ctx.score(&stage1, stage_no, &tick));
+            if let (None, Search::Staged { refine }) = (cfg.fixed, cfg.search) {
+                let mut order: Vec<usize> = (0..scored.len()).collect();
+                order.sort_by(|&a, &b| {
+                    if better(&scored[a].row, &scored[b].row, cfg.select_by) {
+                        std::cmp::Ordering::Less
+                    } else if better(&scored[b].row, &scored[a].row, cfg.select_by) {
+                        std::cmp::Ordering::Greater
+                    } else {
+                        std::cmp::Ordering::Equal
+                    }
+                });
+                let ms: Vec<usize> = order
+                    .iter()
+                    .filter(|&&i| scored[i].row.error.is_none())
+                    .take(refine)
+                    .map(|&i| scored[i].row.config.n_components)
+                    .collect();
+                let stage2: Vec<MixtureConfig> = full_grid(cfg, ms.iter().copied())
+                    .into_iter()
+                    .filter(|c| !stage1.contains(c))
+                    .collect();
+                total.fetch_add(stage2.len() * nf * n, Ordering::Relaxed);
+                scored.extend(ctx.score(&stage2, 2, &tick));
+            }
+            let mut best = 0;
+            for i in 1..scored.len() {
+                if better(&scored[i].row, &scored[best].row, cfg.select_by) {
+                    best = i;
+                }
+            }
+            let b = &scored[best];
+            if b.row.error.is_some() {
+                return Err(ClassifierError::AllFailed {
+                    first: b.row.error.clone().unwrap_or_default(),
+                });
+            }
+            let grid = ctx.grid();
+            filter_table = grid
+                .iter()
+                .zip(&b.filter_csr)
+                .map(|(&(leak, tempering), &c)| FilterRow {
+                    leak,
+                    tempering,
+                    cv_csr_filtered: c,
+                })
+                .collect();
+            let _ = ctx.rate;
+            let sel = (
+                b.row.config,
+                b.row.leak.zip(b.row.tempering),
+                b.row.cv_csr,
+                b.row.cv_csr_filtered,
+            );
+            table = scored.into_iter().map(|s| s.row).collect();
+            sel
+        }
+    };
+    let time_cv_s = t_start.elapsed().as_secs_f64();
+
+    // Final fit on every training run.
+    let t_final = Instant::now();
+    let refs: Vec<&Prepared> = train.iter().collect();
+    let data = FitData::new(&refs, n, cfg.tare_s, cfg.max_fit_samples)?;
+    total.fetch_add(n, Ordering::Relaxed);
+    let em = cfg.em();
+    let mixtures: Vec<Gmm> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            let r = fit_phase(&data, k, &selected, &em, &phases[k]);
+            tick();
+            r
+        })
+        .collect::<Result<_, _>>()?;
+    let (leak, tempering) = best_filter.unwrap_or((1e-4, 0.2));
+    let filter = fold_filter(&data, leak, tempering);
+    let time_final_s = t_final.elapsed().as_secs_f64();
+    let report = TrainReport {
+        config: cfg.clone(),
+        phases: phases.clone(),
+        train_runs: train.iter().map(|r| r.name.clone()).collect(),
+        val_runs: val.iter().map(|r| r.name.clone()).collect(),
+        sample_rate_hz: rate,
+        folds: folds_report,
+        table,
+        selected,
+        selected_cv_csr: sel_csr,
+        selected_cv_csr_filtered: sel_csr_f,
+        filter_table,
+        filter: filter.clone(),
+        time_cv_s,
+        time_final_s,
+        time_total_s: t_start.elapsed().as_secs_f64(),
+        warnings,
+    };
+    let source = |r: &Run| {
+        if r.meta.source.is_empty() {
+            r.meta.name.clone()
+        } else {
+            r.meta.source.clone()
+        }
+    };
+    let model = Model::from_parts(ModelParts {
+        phases,
+        sample_rate_hz: rate,
+        scaling: data.scaling.clone(),
+        priors: Priors {
+            kind: cfg.priors,
+            values: priors(cfg.priors, &data.fractions),
+        },
+        config: selected,
+        mixtures,
+        filter,
+        provenance: Provenance {
+            created_by: format!("contactd-classifier {}", env!("CARGO_PKG_VERSION")),
+            train_files: train_runs.iter().map(source).collect(),
+            val_files: val_runs.iter().map(source).collect(),
+            report: Some(report.clone()),
+        },
+    })?;
+    Ok((model, report))
+}
+
+fn full_grid(cfg: &TrainConfig, ms: impl IntoIterator<Item = usize>) -> Vec<MixtureConfig> {
+    let mut out = Vec::new();
+    for m in ms {
+        for &covariance in &cfg.covariances {
+            for &reg_covar in &cfg.reg_grid {
+                out.push(MixtureConfig {
+                    n_components: m,
+                    covariance,
+                    reg_covar,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Fits one bank (scaling + mixtures) on prepared runs with a fixed configuration; used by the
+/// baselines in [`crate::eval`].
+pub(crate) fn fit_bank(
+    cfg: &TrainConfig,
+    phases: &[String],
+    runs: &[&Prepared],
+    mix: &MixtureConfig,
+) -> Result<(Bank, FitData), ClassifierError> {
+    let data = FitData::new(runs, phases.len(), cfg.tare_s, cfg.max_fit_samples)?;
+    let em = cfg.em();
+    let mixtures: Vec<Gmm> = (0..phases.len())
+        .into_par_iter()
+        .map(|k| fit_phase(&data, k, mix, &em, &phases[k]))
+        .collect::<Result<_, _>>()?;
+    Ok((
+        Bank {
+            scaling: data.scaling.clone(),
+            mixtures,
+            log_prior: log_priors(cfg.priors, &data.fractions),
+        },
+        data,
+    ))
+}

@@ -1,0 +1,101 @@
+//! Cross-validation never touches runs outside the fold's fitting runs.
+
+mod common;
+
+use contactd_classifier::metrics::Confusion;
+use contactd_classifier::train::train;
+use contactd_classifier::{Model, ModelParts, classify_run};
+use contactd_recording::Run;
+
+fn runs() -> Vec<Run> {
+    common::bundled("shore6")
+        .iter()
+        .take(3)
+        .map(|r| common::thin(r, 4))
+        .collect()
+}
+
+/// Each fold's CV score equals what a model trained on that fold's fitting runs alone scores on
+/// the held-out run. If the fold's scaling, mixtures or durations saw the held-out run (or any
+/// other), the numbers would differ.
+#[test]
+fn cv_scores_equal_models_trained_without_the_held_out_run() {
+    let runs = runs();
+    let cfg = common::fixed(2);
+    let (_, report) = train(&cfg, &runs, None).unwrap();
+    assert_eq!(report.folds.len(), 3);
+    let row = &report.table[0];
+    let (leak, tempering) = (row.leak.unwrap(), row.tempering.unwrap());
+    let phases = report.phases.clone();
+    let mut raw = Confusion::new(&phases);
+    let mut filt = Confusion::new(&phases);
+    for (k, fold) in report.folds.iter().enumerate() {
+        assert_eq!(fold.score, vec![runs[k].meta.name.clone()]);
+        assert!(!fold.fit.contains(&runs[k].meta.name));
+        let fit: Vec<Run> = (0..runs.len())
+            .filter(|&i| i != k)
+            .map(|i| runs[i].clone())
+            .collect();
+        let (m, _) = train(&cfg, &fit, None).unwrap();
+        // Same filter setting as the CV row, with the fold model's own durations.
+        let mut parts: ModelParts = m.parts().clone();
+        parts.filter.leak = leak;
+        parts.filter.tempering = tempering;
+        let n = phases.len() as f64;
+        parts.filter.initial = (0..phases.len())
+            .map(|j| if j == 0 { 1.0 - leak } else { 0.0 } + leak / n)
+            .collect();
+        let m = Model::from_parts(parts).unwrap();
+        let labels = runs[k].phase.as_ref().unwrap();
+        for (o, &l) in classify_run(&m, &runs[k]).iter().zip(labels) {
+            raw.add(l, o.valid.then_some(o.decision as usize));
+            filt.add(l, o.valid.then_some(o.decision_filtered as usize));
+        }
+    }
+    assert_eq!(raw.csr(), row.cv_csr.unwrap());
+    assert_eq!(filt.csr(), row.cv_csr_filtered.unwrap());
+}
+
+/// With explicit validation runs, the final mixtures are fitted on the training runs only:
+/// poisoning the validation labels cannot change them.
+#[test]
+fn validation_runs_do_not_enter_the_fit() {
+    let runs = runs();
+    let cfg = common::fixed(2);
+    let val = vec![runs[2].clone()];
+    let mut poisoned = val.clone();
+    if let Some(p) = poisoned[0].phase.as_mut() {
+        p.reverse();
+    }
+    let (a, ra) = train(&cfg, &runs[..2], Some(&val)).unwrap();
+    let (b, rb) = train(&cfg, &runs[..2], Some(&poisoned)).unwrap();
+    assert_eq!(ra.folds.len(), 1);
+    assert_eq!(ra.folds[0].score, vec![runs[2].meta.name.clone()]);
+    for (ga, gb) in a.mixtures().iter().zip(b.mixtures()) {
+        assert_eq!(ga.to_json(), gb.to_json());
+    }
+    assert_eq!(a.scaling(), b.scaling());
+    assert_eq!(a.filter().stay, b.filter().stay);
+    // The selection score did see the poisoned labels: the test would notice a no-op.
+    assert_ne!(ra.table[0].cv_csr, rb.table[0].cv_csr);
+}
+
+/// The sweep is deterministic and independent of the thread count.
+#[test]
+fn same_seed_same_model_any_thread_count() {
+    let runs = runs();
+    let mut cfg = common::quick();
+    cfg.m_max = 2;
+    cfg.threads = 1;
+    let (a, ra) = train(&cfg, &runs, None).unwrap();
+    cfg.threads = 2;
+    let (b, rb) = train(&cfg, &runs, None).unwrap();
+    assert_eq!(ra.selected, rb.selected);
+    for (x, y) in ra.table.iter().zip(&rb.table) {
+        assert_eq!(x.cv_csr, y.cv_csr);
+        assert_eq!(x.cv_csr_filtered, y.cv_csr_filtered);
+    }
+    for (ga, gb) in a.mixtures().iter().zip(b.mixtures()) {
+        assert_eq!(ga.to_json(), gb.to_json());
+    }
+}

@@ -1,0 +1,206 @@
+//! Small numeric building blocks: a vectorisable `exp`, reductions with several accumulators
+//! (so LLVM can use SIMD without fast-math), and the Cholesky factorisations EM needs.
+
+use nalgebra::DMatrix;
+
+/// `exp(x)` for `x <= 0` (accurate to a few ulp; returns 0 below -708, where `exp` underflows).
+///
+/// Written without branches or integer conversions so that loops over it vectorise; the libm
+/// call would not. Inputs above 0 are clamped to 0 (callers pass `x - max`).
+#[inline(always)]
+pub(crate) fn exp_nonpos(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000); // fdlibm ln2_hi (32 significant bits)
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76); // ln2 - ln2_hi
+    // 1.5 * 2^52: adding it rounds to an integer held in the low mantissa bits.
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    let xc = x.clamp(-708.0, 0.0);
+    let t = xc * LOG2E + MAGIC;
+    let k = t - MAGIC;
+    let r = (xc - k * LN2_HI) - k * LN2_LO;
+    // Taylor series of degree 12 on |r| <= ln2/2: truncation error below 2e-16.
+    let mut p: f64 = 1.0 / 479_001_600.0;
+    p = p * r + 1.0 / 39_916_800.0;
+    p = p * r + 1.0 / 3_628_800.0;
+    p = p * r + 1.0 / 362_880.0;
+    p = p * r + 1.0 / 40_320.0;
+    p = p * r + 1.0 / 5_040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    let ki = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+    let scale = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
+    let v = p * scale;
+    if x < -708.0 { 0.0 } else { v }
+}
+
+/// Sum with four accumulators (vectorises; order fixed, so results are deterministic).
+#[inline]
+pub(crate) fn sum(a: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let chunks = a.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..4 {
+            acc[l] += c[l];
+        }
+    }
+    let mut tail = 0.0;
+    for v in rest {
+        tail += v;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// Dot product with four accumulators.
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let ca = a.chunks_exact(4);
+    let cb = b.chunks_exact(4);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ra.iter().zip(rb) {
+        tail += x * *y;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// Lower Cholesky factor `L` (row-major `d x d`) of a symmetric matrix, or `None` if it is not
+/// positive definite.
+pub(crate) fn cholesky_lower(d: usize, a: &[f64]) -> Option<Vec<f64>> {
+    if a.len() != d * d || a.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let m = DMatrix::from_row_slice(d, d, a);
+    let l = m.cholesky()?.l();
+    let mut out = vec![0.0; d * d];
+    for i in 0..d {
+        for j in 0..=i {
+            out[i * d + j] = l[(i, j)];
+        }
+    }
+    if out.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    Some(out)
+}
+
+/// scikit-learn's precision Cholesky of a covariance: `U = L^-T` (upper triangular), so that
+/// `(x - mu)^T Sigma^-1 (x - mu) = |U^T (x - mu)|^2`.
+pub(crate) fn prec_chol_from_cov(d: usize, cov: &[f64]) -> Option<Vec<f64>> {
+    let l = cholesky_lower(d, cov)?;
+    let lm = DMatrix::from_row_slice(d, d, &l);
+    let inv = lm.solve_lower_triangular(&DMatrix::identity(d, d))?;
+    let mut u = vec![0.0; d * d];
+    for i in 0..d {
+        for j in i..d {
+            // U = (L^-1)^T.
+            u[i * d + j] = inv[(j, i)];
+        }
+    }
+    if u.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    Some(u)
+}
+
+/// An upper-triangular `U` with `U U^T = P` for a precision matrix `P`.
+///
+/// This is the Cholesky factor of `P` with rows and columns reversed (`U = J L J` where
+/// `J P J = L L^T`), so the scorer keeps one triangular layout whether the model came from
+/// covariances or from precisions.
+pub(crate) fn upper_from_prec(d: usize, prec: &[f64]) -> Option<Vec<f64>> {
+    if prec.len() != d * d {
+        return None;
+    }
+    let mut rev = vec![0.0; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            rev[i * d + j] = prec[(d - 1 - i) * d + (d - 1 - j)];
+        }
+    }
+    let l = cholesky_lower(d, &rev)?;
+    let mut u = vec![0.0; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            u[i * d + j] = l[(d - 1 - i) * d + (d - 1 - j)];
+        }
+    }
+    Some(u)
+}
+
+/// Covariance `(U U^T)^-1` from a precision factor: `Sigma = U^-T U^-1`.
+pub(crate) fn cov_from_upper(d: usize, u: &[f64]) -> Option<Vec<f64>> {
+    let um = DMatrix::from_row_slice(d, d, u);
+    let inv = um.solve_upper_triangular(&DMatrix::identity(d, d))?; // U^-1
+    let cov = inv.transpose() * &inv;
+    let mut out = vec![0.0; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            // Symmetrise exactly; the product is symmetric up to rounding.
+            out[i * d + j] = 0.5 * (cov[(i, j)] + cov[(j, i)]);
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_libm() {
+        let mut x: f64 = -750.0;
+        while x <= 0.0 {
+            let e = x.exp();
+            let f = exp_nonpos(x);
+            if x < -708.0 {
+                assert_eq!(f, 0.0);
+            } else {
+                assert!((f - e).abs() <= 4.0 * f64::EPSILON * e, "x={x} {f} {e}");
+            }
+            x += 0.0137;
+        }
+        assert_eq!(exp_nonpos(0.0), 1.0);
+    }
+
+    #[test]
+    fn reversed_cholesky_reproduces_precision() {
+        let p = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
+        let u = upper_from_prec(3, &p).unwrap();
+        for i in 0..3 {
+            for j in 0..i {
+                assert_eq!(u[i * 3 + j], 0.0);
+            }
+            for j in 0..3 {
+                let v: f64 = (0..3).map(|k| u[i * 3 + k] * u[j * 3 + k]).sum();
+                assert!((v - p[i * 3 + j]).abs() < 1e-12);
+            }
+        }
+        let c = cov_from_upper(3, &u).unwrap();
+        let u2 = prec_chol_from_cov(3, &c).unwrap();
+        let c2 = cov_from_upper(3, &u2).unwrap();
+        for (a, b) in c.iter().zip(&c2) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn reductions() {
+        let a: Vec<f64> = (0..11).map(f64::from).collect();
+        assert_eq!(sum(&a), 55.0);
+        assert_eq!(dot(&a, &a), 385.0);
+    }
+}

@@ -1,0 +1,235 @@
+//! Per-sample scoring for the real-time path: everything is precomputed in [`Scorer::new`].
+
+use crate::kernels::dispatch_dim;
+use crate::linalg::exp_nonpos;
+use crate::model::Gmm;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Scores raw samples against a fitted mixture without allocating.
+///
+/// Holds per component the raw-space mean, the upper-triangular precision factor `U`
+/// (`Sigma^-1 = U U^T`, standardisation folded in) and the log-normaliser
+/// `ln w - D/2 ln 2 pi + ln det U`, plus a `K`-slot scratch buffer. Dimensions up to 8 run on
+/// unrolled fixed-size code. `Clone + Send + Sync`; clone one per thread.
+///
+/// Contract for bad input (never a panic, never an allocation):
+/// - `x.len() != dim` gives `NaN` (and leaves `out` untouched);
+/// - any NaN or infinite value in `x` gives `NaN` (and fills `out` with `NaN`);
+/// - a finite sample however far from every component gives a finite, very negative value
+///   (log-sum-exp), and responsibilities that still sum to 1.
+#[derive(Clone, Debug)]
+pub struct Scorer {
+    dim: usize,
+    k: usize,
+    diagonal: bool,
+    means: Vec<f64>,
+    /// Full: `k x d x d`; diagonal: `k x d`.
+    factors: Vec<f64>,
+    log_norm: Vec<f64>,
+    scratch: Vec<f64>,
+}
+
+impl Scorer {
+    /// Precomputes factors from a model (allocates once).
+    pub fn new(model: &Gmm) -> Scorer {
+        let (d, k) = (model.dim(), model.n_components());
+        let diagonal = model.is_diagonal();
+        let mut means = Vec::with_capacity(k * d);
+        let mut factors = Vec::with_capacity(if diagonal { k * d } else { k * d * d });
+        let mut log_norm = Vec::with_capacity(k);
+        for c in 0..k {
+            means.extend(model.component_mean(c));
+            let (u, log_det) = model.raw_precision_factor(c);
+            if diagonal {
+                factors.extend((0..d).map(|i| u[i * d + i]));
+            } else {
+                factors.extend(u);
+            }
+            log_norm.push(model.weights()[c].ln() - 0.5 * d as f64 * LN_2PI + log_det);
+        }
+        Scorer {
+            dim: d,
+            k,
+            diagonal,
+            means,
+            factors,
+            log_norm,
+            scratch: vec![0.0; k],
+        }
+    }
+
+    /// Sample dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of components.
+    pub fn n_components(&self) -> usize {
+        self.k
+    }
+
+    /// `ln p(x)` for one raw sample. See the type docs for bad input.
+    #[inline]
+    pub fn log_likelihood(&mut self, x: &[f64]) -> f64 {
+        if x.len() != self.dim || !x.iter().all(|v| v.is_finite()) {
+            return f64::NAN;
+        }
+        let x = &x[..self.dim];
+        self.component_log_probs(x);
+        lse_in_place(&mut self.scratch, false)
+    }
+
+    /// Writes the posterior of each component into `out` (length `K`) and returns `ln p(x)`.
+    /// See the type docs for bad input.
+    #[inline]
+    pub fn responsibilities(&mut self, x: &[f64], out: &mut [f64]) -> f64 {
+        if x.len() != self.dim || out.len() != self.k {
+            return f64::NAN;
+        }
+        if !x.iter().all(|v| v.is_finite()) {
+            out.iter_mut().for_each(|o| *o = f64::NAN);
+            return f64::NAN;
+        }
+        self.component_log_probs(x);
+        let ll = lse_in_place(&mut self.scratch, true);
+        out.copy_from_slice(&self.scratch);
+        ll
+    }
+
+    /// Per-component `ln w_k + ln N(x; mu_k, Sigma_k)` into `out` (length `K`); returns false
+    /// (and writes nothing) on a length mismatch or non-finite input.
+    pub fn component_log_likelihoods(&mut self, x: &[f64], out: &mut [f64]) -> bool {
+        if x.len() != self.dim || out.len() != self.k || !x.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.component_log_probs(x);
+        out.copy_from_slice(&self.scratch);
+        true
+    }
+
+    #[inline]
+    fn component_log_probs(&mut self, x: &[f64]) {
+        let (d, k) = (self.dim, self.k);
+        if self.diagonal {
+            diag_probs(
+                d,
+                k,
+                x,
+                &self.means,
+                &self.factors,
+                &self.log_norm,
+                &mut self.scratch,
+            );
+        } else {
+            dispatch_dim!(
+                d,
+                full_probs(
+                    k,
+                    x,
+                    &self.means,
+                    &self.factors,
+                    &self.log_norm,
+                    &mut self.scratch
+                )
+            );
+        }
+    }
+}
+
+#[inline]
+fn full_probs<const D: usize>(
+    d: usize,
+    k: usize,
+    x: &[f64],
+    means: &[f64],
+    factors: &[f64],
+    log_norm: &[f64],
+    out: &mut [f64],
+) {
+    if x.len() < d || means.len() < k * d || factors.len() < k * d * d || out.len() < k {
+        return;
+    }
+    if D == 0 {
+        for c in 0..k {
+            let mu = &means[c * d..(c + 1) * d];
+            let u = &factors[c * d * d..(c + 1) * d * d];
+            let mut q = 0.0;
+            // y_j = sum_{i <= j} (x_i - mu_i) U_ij, accumulated column by column (no scratch).
+            for j in 0..d {
+                let mut y = 0.0;
+                for i in 0..=j {
+                    y += (x[i] - mu[i]) * u[i * d + j];
+                }
+                q += y * y;
+            }
+            out[c] = log_norm[c] - 0.5 * q;
+        }
+        return;
+    }
+    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
+    for c in 0..k {
+        let mu = &means[c * D..(c + 1) * D];
+        let u = &factors[c * D * D..(c + 1) * D * D];
+        let diff: [f64; D] = std::array::from_fn(|i| xs[i] - mu[i]);
+        let mut y = [0.0f64; D];
+        for i in 0..D {
+            for j in i..D {
+                y[j] += diff[i] * u[i * D + j];
+            }
+        }
+        let mut q = 0.0;
+        for v in y {
+            q += v * v;
+        }
+        out[c] = log_norm[c] - 0.5 * q;
+    }
+}
+
+#[inline]
+fn diag_probs(
+    d: usize,
+    k: usize,
+    x: &[f64],
+    means: &[f64],
+    factors: &[f64],
+    log_norm: &[f64],
+    out: &mut [f64],
+) {
+    if x.len() < d || means.len() < k * d || factors.len() < k * d || out.len() < k {
+        return;
+    }
+    for c in 0..k {
+        let mut q = 0.0;
+        for i in 0..d {
+            let y = (x[i] - means[c * d + i]) * factors[c * d + i];
+            q += y * y;
+        }
+        out[c] = log_norm[c] - 0.5 * q;
+    }
+}
+
+/// `ln sum exp(v)`; with `normalise`, also turns `v` into `exp(v - lse)`.
+#[inline]
+fn lse_in_place(v: &mut [f64], normalise: bool) -> f64 {
+    let mut m = f64::NEG_INFINITY;
+    for &x in v.iter() {
+        m = if x > m { x } else { m };
+    }
+    if m == f64::NEG_INFINITY || m.is_nan() {
+        return m;
+    }
+    let mut s = 0.0;
+    for x in v.iter_mut() {
+        let e = exp_nonpos(*x - m);
+        if normalise {
+            *x = e;
+        }
+        s += e;
+    }
+    if normalise {
+        let inv = 1.0 / s;
+        v.iter_mut().for_each(|x| *x *= inv);
+    }
+    m + s.ln()
+}

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Reproduces the bundled classifier models config/models/shore30.json and shore6.json:
+# trained on runs 00-03 of each material (DSM selection by leave-one-run-out CV over those four
+# runs, default staged search up to M = 20), runs 04-05 held out for testing. Then evaluates
+# them with the baselines of the paper's Table 1 and draws the figures into docs/bench/classifier/.
+#
+# Usage (from the repository root): scripts/train_bundled.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+cargo build --release -p contactd
+bin=${CARGO_TARGET_DIR:-target}/release/contactd
+mkdir -p config/models docs/bench/classifier target/classifier
+
+for mat in shore30 shore6; do
+  runs=sim/runs/$mat
+  "$bin" train --train $runs/run_00.mcap $runs/run_01.mcap $runs/run_02.mcap $runs/run_03.mcap \
+    --out config/models/$mat.json --report target/classifier/$mat-report.json --m-max 20
+  "$bin" eval --model config/models/$mat.json --test $runs/run_04.mcap $runs/run_05.mcap \
+    --baselines --json target/classifier/$mat-eval.json
+  "$bin" plot --kind csr-vs-m target/classifier/$mat-report.json \
+    --eval target/classifier/$mat-eval.json -o docs/bench/classifier/classifier-$mat-csr-vs-m.png
+  "$bin" plot --kind outputs $runs/run_04.mcap --model config/models/$mat.json \
+    -o docs/bench/classifier/classifier-$mat-outputs-run04.png
+  "$bin" plot --kind confusion-filtered target/classifier/$mat-eval.json \
+    -o docs/bench/classifier/classifier-$mat-confusion.png
+done
