@@ -1,1 +1,170 @@
-//! Shared helpers for the end-to-end tests.
+//! Shared helpers for the end-to-end tests: bundled runs, a quickly trained model, a daemon on
+//! loopback ephemeral ports, the emulator replaying into it, and a subscriber collecting what
+//! the daemon publishes.
+//!
+//! Everything is real: UDP over 127.0.0.1, files in temp dirs, the real daemon threads.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use contactd::config::Config;
+use contactd::daemon::{Daemon, DaemonHandle, Summary};
+use contactd::publish::SampleRepr;
+use contactd::publish::client::{Message, SubscribeOptions, Subscriber};
+use contactd_classifier::{Covariance, MixtureConfig, Model};
+use contactd_emulator::{Emulator, EmulatorConfig, Report};
+use contactd_recording::Run;
+
+/// The workspace root (where `sim/` and `config/` live).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+/// A bundled run, e.g. `bundled_run("shore30", 5)`.
+pub fn bundled_run(material: &str, index: usize) -> Run {
+    let path = workspace_root().join(format!("sim/runs/{material}/run_{index:02}.mcap"));
+    contactd_recording::load_run(&path)
+        .unwrap_or_else(|e| panic!("loading {}: {e}", path.display()))
+}
+
+/// The first `n` samples of a run.
+pub fn first_samples(run: &Run, n: usize) -> Run {
+    let n = n.min(run.len());
+    Run {
+        meta: run.meta.clone(),
+        t: run.t[..n].to_vec(),
+        wrench: run.wrench[..n].to_vec(),
+        phase: run.phase.as_ref().map(|p| p[..n].to_vec()),
+        pose: run.pose.as_ref().map(|p| p[..n].to_vec()),
+        joints: run.joints.as_ref().map(|p| p[..n].to_vec()),
+    }
+}
+
+/// The run as the daemon sees it over FRI: every wrench value rounded to f32 (the wire type).
+pub fn as_on_wire(run: &Run) -> Run {
+    let mut r = run.clone();
+    for w in &mut r.wrench {
+        *w = w.map(|v| f64::from(v as f32));
+    }
+    r
+}
+
+/// A small shore30 model trained once per test binary on two bundled runs (fixed M, no sweep:
+/// a few seconds), saved to a temp file. Returns the model and its path.
+pub fn test_model() -> &'static (Model, PathBuf) {
+    static MODEL: OnceLock<(Model, PathBuf)> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let runs = vec![bundled_run("shore30", 0), bundled_run("shore30", 1)];
+        let cfg = contactd_classifier::train::TrainConfig {
+            fixed: Some(MixtureConfig {
+                n_components: 3,
+                covariance: Covariance::Full,
+                reg_covar: 1e-4,
+            }),
+            leak_grid: vec![1e-3],
+            tempering_grid: vec![0.1],
+            max_fit_samples: 1500,
+            ..Default::default()
+        };
+        let (model, _report) =
+            contactd_classifier::train::train(&cfg, &runs, None).expect("training the test model");
+        // One file per process, overwritten by the next run rather than accumulating.
+        let path = std::env::temp_dir().join(format!(
+            "contactd-tests-model-{}.json",
+            std::process::id() % 64
+        ));
+        model.save(&path).expect("saving the test model");
+        (model, path)
+    })
+}
+
+/// A daemon config for tests: FRI and publisher on 127.0.0.1 ephemeral ports, no status line.
+pub fn loopback_config(model: Option<&Path>, record: Option<&Path>) -> Config {
+    let mut cfg = Config::default();
+    cfg.fri.listen = "127.0.0.1:0".parse().expect("addr");
+    cfg.set_publish_listen("127.0.0.1:0".parse().expect("addr"));
+    cfg.classifier.model = model.map(Path::to_path_buf);
+    cfg.record.path = record.map(Path::to_path_buf);
+    cfg.telemetry.status_interval = None;
+    cfg
+}
+
+/// An emulator config replaying at period `period_ms` and `speed`× real time, default script.
+pub fn emulator_config(period_ms: u32, speed: f64) -> EmulatorConfig {
+    EmulatorConfig {
+        period_ms,
+        speed,
+        ..EmulatorConfig::default()
+    }
+}
+
+/// Everything one emulator → daemon → subscriber session produced.
+#[derive(Debug)]
+pub struct Session {
+    /// Samples the subscriber received, in arrival order.
+    pub samples: Vec<SampleRepr>,
+    /// The emulator's report.
+    pub report: Report,
+    /// The daemon's summary.
+    pub summary: Summary,
+}
+
+/// Starts a subscriber on `handle`'s publisher.
+pub fn subscribe(handle: &DaemonHandle) -> Subscriber {
+    let addr = handle.publish_addr().expect("publisher address");
+    Subscriber::connect(addr, SubscribeOptions::default()).expect("subscribing")
+}
+
+/// Receives every sample until `done()` holds and nothing arrived for `quiet`.
+pub fn collect_until(
+    sub: &mut Subscriber,
+    quiet: Duration,
+    done: impl Fn() -> bool,
+) -> Vec<SampleRepr> {
+    let mut out = Vec::new();
+    let mut last = Instant::now();
+    loop {
+        match sub.recv(Duration::from_millis(20)) {
+            Ok(Some(Message::Sample(s))) => {
+                out.push(s);
+                last = Instant::now();
+            }
+            Ok(Some(_)) | Ok(None) => {}
+            Err(e) => panic!("subscriber: {e}"),
+        }
+        if done() && last.elapsed() >= quiet {
+            return out;
+        }
+    }
+}
+
+/// Replays `run` with `emu` into a daemon started from `cfg`, collects what a subscriber gets,
+/// shuts the daemon down. Panics (test failure) on any setup error.
+pub fn run_session(cfg: Config, emu: EmulatorConfig, run: Run) -> Session {
+    let handle = Daemon::start(cfg).expect("starting the daemon");
+    let mut sub = subscribe(&handle);
+    let emulator = Emulator::new(emu, run).expect("emulator config");
+    let budget = Duration::from_secs(120);
+    let em = emulator
+        .spawn(handle.fri_addr(), budget)
+        .expect("spawning the emulator");
+    let samples = collect_until(&mut sub, Duration::from_millis(300), || em.is_finished());
+    let report = em.join().expect("emulator run");
+    let _ = sub.close();
+    let summary = handle.shutdown();
+    Session {
+        samples,
+        report,
+        summary,
+    }
+}
+
+/// The index of the first sample in the subscriber stream that carries a measurement (not a
+/// marker), and its FRI seq: datagram k after `friOpen` has seq `first + k` (wrapping).
+pub fn replay_index(s: &SampleRepr, first_seq: u16) -> usize {
+    usize::from(s.fri_seq.wrapping_sub(first_seq))
+}

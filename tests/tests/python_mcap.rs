@@ -118,7 +118,7 @@ fn python_reads_bundled_synthetic_and_session_files() {
         &bundled_path,
         &WriterOptions::default(),
         1_767_225_600_000_000_000,
-        &[params.clone()],
+        std::slice::from_ref(&params),
     )
     .unwrap();
 

@@ -15,7 +15,7 @@ fn load(material: &str) -> Model {
 
 #[test]
 fn bundled_models_score_on_their_held_out_run() {
-    // Floors a little under the figures in docs/bench/classifier.md (run 04 alone).
+    // Floors a little under the figures in docs/benchmarks.md (classifier section) (run 04 alone).
     for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.93), ("shore30", 0.68, 0.69)] {
         let model = load(material);
         assert_eq!(model.n_phases(), 5);

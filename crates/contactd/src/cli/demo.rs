@@ -1,10 +1,327 @@
-//! Bring-up placeholder: replaced by the subcommand's implementation before it lands.
+//! `contactd demo`: the whole product in one process. The daemon starts on loopback ephemeral
+//! ports with the bundled model, the FRI emulator replays a bundled held-out run into it, and a
+//! subscriber prints the live phase against the ground truth with a running classification
+//! success rate (CSR). The session is recorded to MCAP; a summary ends it.
+//!
+//! Bundled files are looked up relative to the current directory first, then relative to the
+//! workspace this binary was built from, so `cargo run --release -p contactd -- demo` works
+//! from a fresh clone.
 
-/// Arguments (none yet).
+use std::io::Write as _;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+
+use crate::config::Config;
+use crate::daemon::Daemon;
+use crate::daemon::sample::flags;
+use crate::publish::client::{Message, SubscribeOptions, Subscriber};
+
+/// Arguments of `contactd demo`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Peg material: which bundled run and model to use.
+    #[arg(long, default_value = "shore30", value_parser = ["shore30", "shore6"])]
+    pub material: String,
+    /// Run to replay (default: the held-out `sim/runs/<material>/run_05.mcap`).
+    #[arg(long, value_name = "PATH")]
+    pub run: Option<PathBuf>,
+    /// Model (default: the bundled `config/models/<material>.json`).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    /// Replay speed: N times faster than real time (0.1..=100).
+    #[arg(long, default_value_t = 1.0, value_name = "N")]
+    pub rate: f64,
+    /// MCAP recording of the session.
+    #[arg(long, default_value = "contactd-demo.mcap", value_name = "PATH")]
+    pub record: PathBuf,
+    /// Print only the summary.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
-/// Not built yet.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is not built yet")
+/// Candidate roots for bundled files: the current dir, then the source workspace.
+fn roots() -> Vec<PathBuf> {
+    let mut r = vec![PathBuf::from(".")];
+    r.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."));
+    r
+}
+
+/// Finds a bundled file (`rel` under one of [`roots`]); the error lists every place tried.
+pub fn find_bundled(rel: &str) -> anyhow::Result<PathBuf> {
+    let tried: Vec<PathBuf> = roots().into_iter().map(|r| r.join(rel)).collect();
+    for p in &tried {
+        if p.is_file() {
+            return Ok(p.clone());
+        }
+    }
+    let list: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
+    bail!("bundled file {rel} not found (tried {})", list.join(", "))
+}
+
+/// What the subscriber side tallied.
+#[derive(Debug, Default)]
+struct Tally {
+    samples: u64,
+    scored: u64,
+    raw_ok: u64,
+    filtered_ok: u64,
+    lost_markers: u64,
+    gap_filled: u64,
+}
+
+impl Tally {
+    fn csr(&self) -> (f64, f64) {
+        if self.scored == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        (
+            self.raw_ok as f64 / self.scored as f64,
+            self.filtered_ok as f64 / self.scored as f64,
+        )
+    }
+}
+
+fn name(phases: &[String], label: i32) -> &str {
+    if label <= 0 {
+        return "-";
+    }
+    phases
+        .get(label as usize - 1)
+        .map(String::as_str)
+        .unwrap_or("?")
+}
+
+/// What a demo session produced (for tests and scripts).
+#[derive(Debug)]
+pub struct DemoOutcome {
+    /// Measurements the emulator sent.
+    pub sent: u64,
+    /// Of those, answered (as the emulator counted them).
+    pub answered: u64,
+    /// Measurements the daemon accepted (and answered).
+    pub accepted: u64,
+    /// Samples the subscriber received (measurements and markers).
+    pub received: u64,
+    /// CSR (raw, filtered) over the labelled samples received.
+    pub csr: (f64, f64),
+    /// The finished recording and its sample count.
+    pub recording: Option<(PathBuf, u64)>,
+}
+
+/// Runs the demo.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    run_demo(args).map(|_| ())
+}
+
+/// Runs the demo and returns what it measured.
+pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
+    crate::daemon::init_tracing_with_default("warn");
+    if !(args.rate.is_finite() && (0.1..=100.0).contains(&args.rate)) {
+        bail!("--rate {}: expected a speed factor in 0.1..=100", args.rate);
+    }
+    let run_path = match &args.run {
+        Some(p) => p.clone(),
+        None => find_bundled(&format!("sim/runs/{}/run_05.mcap", args.material))?,
+    };
+    let model_path = match &args.model {
+        Some(p) => p.clone(),
+        None => find_bundled(&format!("config/models/{}.json", args.material)).context(
+            "the demo needs a trained model: train one with `contactd train` or pass --model",
+        )?,
+    };
+    let run = contactd_recording::load_run(&run_path)
+        .with_context(|| format!("loading the run {}", run_path.display()))?;
+    if run.is_empty() {
+        bail!("run {} has no samples", run_path.display());
+    }
+    let rate_hz = run.meta.rate_hz.unwrap_or(100.0);
+    let period_ms = (1000.0 / rate_hz).round().clamp(1.0, 100.0) as u32;
+    let n_run = run.len();
+
+    let mut cfg = Config::default();
+    cfg.fri.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    cfg.set_publish_listen(SocketAddr::from(([127, 0, 0, 1], 0)));
+    cfg.classifier.model = Some(model_path.clone());
+    cfg.record.path = Some(args.record.clone());
+    cfg.telemetry.status_interval = None;
+    let handle = Daemon::start(cfg).context("starting the daemon")?;
+    let phases = handle.phases().to_vec();
+    let publish = handle
+        .publish_addr()
+        .context("the publisher is not running")?;
+    let mut sub = Subscriber::connect(publish, SubscribeOptions::default())
+        .context("subscribing to the daemon")?;
+
+    let emu_cfg = contactd_emulator::EmulatorConfig {
+        period_ms,
+        speed: args.rate,
+        ..contactd_emulator::EmulatorConfig::default()
+    };
+    let emulator = contactd_emulator::Emulator::new(emu_cfg, run).context("emulator")?;
+    let duration = Duration::from_secs_f64(n_run as f64 / rate_hz / args.rate + 60.0);
+    let em = emulator
+        .spawn(handle.fri_addr(), duration)
+        .context("starting the emulator")?;
+
+    let mut out = std::io::stdout().lock();
+    if !args.quiet {
+        writeln!(
+            out,
+            "contactd demo: {} ({} samples at {} Hz, {}x) -> daemon FRI {} -> subscriber; model {}",
+            run_path.display(),
+            n_run,
+            rate_hz,
+            args.rate,
+            handle.fri_addr(),
+            model_path.display()
+        )?;
+        writeln!(
+            out,
+            "{:>7}  {:<10} {:<10} {:<10} {:>6}  {:>7} {:>7}",
+            "t [s]", "truth", "live", "filtered", "p", "CSR raw", "filt"
+        )?;
+    }
+    let mut tally = Tally::default();
+    let mut first_seq: Option<u16> = None;
+    let mut next_line_s = 0.0;
+    let line_every = 0.5;
+    let mut last_rx = Instant::now();
+    loop {
+        match sub.recv(Duration::from_millis(20)) {
+            Ok(Some(Message::Sample(s))) => {
+                last_rx = Instant::now();
+                tally.samples += 1;
+                if s.flags & flags::CONTROLLER_LOST != 0 {
+                    tally.lost_markers += 1;
+                    continue;
+                }
+                if s.flags & flags::GAP_FILLED != 0 {
+                    tally.gap_filled += 1;
+                }
+                let first = *first_seq.get_or_insert(s.fri_seq);
+                let k = usize::from(s.fri_seq.wrapping_sub(first));
+                let t = k as f64 * f64::from(period_ms) * 1e-3;
+                let live = s.decision_label();
+                let filt = s.decision_filtered_label();
+                if s.valid && s.truth_phase > 0 {
+                    tally.scored += 1;
+                    tally.raw_ok += u64::from(live == s.truth_phase);
+                    tally.filtered_ok += u64::from(filt == s.truth_phase);
+                }
+                if !args.quiet && t >= next_line_s && k < n_run {
+                    next_line_s += line_every;
+                    let (raw, fil) = tally.csr();
+                    let p = if s.valid && filt > 0 {
+                        s.posterior_filtered[filt as usize - 1]
+                    } else {
+                        f64::NAN
+                    };
+                    let mark = if filt == s.truth_phase { ' ' } else { '*' };
+                    writeln!(
+                        out,
+                        "{t:>7.1}  {:<10} {:<10} {:<10} {p:>6.3}{mark} {:>6.1}% {:>6.1}%",
+                        name(&phases, s.truth_phase),
+                        name(&phases, live),
+                        name(&phases, filt),
+                        raw * 100.0,
+                        fil * 100.0
+                    )?;
+                }
+            }
+            Ok(Some(_)) | Ok(None) => {}
+            Err(e) => {
+                tracing::warn!(error = %e, "subscriber");
+                break;
+            }
+        }
+        if em.is_finished() && last_rx.elapsed() > Duration::from_millis(300) {
+            break;
+        }
+    }
+    let report = em.join().context("emulator")?;
+    let _ = sub.close();
+    let summary = handle.shutdown();
+    let (raw, fil) = tally.csr();
+    let s = &summary.snapshot;
+    writeln!(out)?;
+    writeln!(out, "summary")?;
+    writeln!(
+        out,
+        "  emulator: {} measurements sent, {} answered (answer rate {:.4}), {} in time, violations {}, final quality {:?}",
+        report.sent,
+        report.answered,
+        report.answer_rate,
+        report.answered_in_time,
+        report.violations.total(),
+        report.quality.final_level
+    )?;
+    writeln!(
+        out,
+        "  round trip (emulator): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs",
+        report.rtt_us.p50, report.rtt_us.p99, report.rtt_us.p999
+    )?;
+    let l = summary.reply_latency;
+    writeln!(
+        out,
+        "  in-daemon reply (received → sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs",
+        l.p50 as f64 / 1e3,
+        l.p99 as f64 / 1e3,
+        l.p999 as f64 / 1e3
+    )?;
+    if let Some(p) = &summary.publish {
+        writeln!(
+            out,
+            "  wrench received → subscriber datagram sent: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs",
+            p.latency_ns.p50 as f64 / 1e3,
+            p.latency_ns.p99 as f64 / 1e3,
+            p.latency_ns.p999 as f64 / 1e3
+        )?;
+    }
+    writeln!(
+        out,
+        "  CSR over {} labelled samples: raw {:.1} %, filtered {:.1} %",
+        tally.scored,
+        raw * 100.0,
+        fil * 100.0
+    )?;
+    writeln!(
+        out,
+        "  counters: {} datagrams, {} rejected, {} gaps, {} duplicates, {} restarts, {} controller lost, {} fallbacks to MON, ring drops {}/{}/{}",
+        s["fri"]["datagrams"],
+        s["fri"]["rejected"],
+        s["sequence"]["gaps"],
+        s["sequence"]["duplicates"],
+        s["sequence"]["restarts"],
+        s["controller_lost"],
+        s["fallbacks_to_mon"],
+        s["rings"]["fri_to_classifier_drops"],
+        s["rings"]["to_publisher_drops"],
+        s["rings"]["to_recorder_drops"]
+    )?;
+    match &summary.recording {
+        Some(p) => writeln!(
+            out,
+            "  recording: {} ({} samples)",
+            p.display(),
+            summary.recorded
+        )?,
+        None => writeln!(out, "  recording: FAILED ({:?})", summary.record_error)?,
+    }
+    if let Some(f) = &summary.failure {
+        bail!("daemon failure: {f}");
+    }
+    let Some(path) = summary.recording.clone() else {
+        bail!("the recording could not be finished");
+    };
+    Ok(DemoOutcome {
+        sent: report.sent,
+        answered: report.answered,
+        accepted: summary.snapshot["fri"]["accepted"].as_u64().unwrap_or(0),
+        received: tally.samples,
+        csr: (raw, fil),
+        recording: Some((path, summary.recorded)),
+    })
 }

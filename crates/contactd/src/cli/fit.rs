@@ -1,10 +1,305 @@
-//! Bring-up placeholder: replaced by the subcommand's implementation before it lands.
+//! `contactd fit`: one Gaussian mixture per phase of labelled runs, for a sweep of component
+//! counts M, reporting per M and phase the mean log-likelihood per sample, EM iterations,
+//! convergence and time. It is the command the scikit-learn comparison (`scripts/bench_fit.sh`)
+//! runs.
+//!
+//! Input CSV: a header naming at least `fx,fy,fz,tx,ty,tz,phase` (any order, other columns
+//! ignored), `#` comment lines and blank lines skipped. Rows with phase 0 (unlabelled) are skipped.
 
-/// Arguments (none yet).
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use contactd_gmm::{CovarianceType, FitJob, GmmParams, fit_many};
+
+/// Arguments of `contactd fit`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Labelled run(s) (CSV with header `t,fx,fy,fz,tx,ty,tz,phase`); several are concatenated.
+    #[arg(long, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// Component counts: `A..B` (inclusive), `A..=B`, a list `1,2,5`, or one number.
+    #[arg(long, default_value = "1..20")]
+    pub m: String,
+    /// Covariance type: full, diag, spherical or tied.
+    #[arg(long, default_value = "full")]
+    pub covariance: String,
+    /// Convergence threshold on the change of the mean log-likelihood per sample.
+    #[arg(long, default_value_t = 1e-3)]
+    pub tol: f64,
+    /// EM iterations per restart.
+    #[arg(long, default_value_t = 100)]
+    pub max_iter: usize,
+    /// Worker threads over the independent (M, phase) fits: 1 = single-threaded, 0 = all cores.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// RNG seed (restart r uses stream r).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Restarts per fit (best lower bound kept).
+    #[arg(long, default_value_t = 1)]
+    pub n_init: usize,
+    /// Regularisation added to covariance diagonals.
+    #[arg(long, default_value_t = 1e-6)]
+    pub reg_covar: f64,
+    /// Standardise each channel before EM (the model still scores raw input).
+    #[arg(long)]
+    pub standardize: bool,
+}
 
-/// Not built yet.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is not built yet")
+const CHANNELS: [&str; 6] = ["fx", "fy", "fz", "tx", "ty", "tz"];
+const PHASE_NAMES: [&str; 5] = ["approach", "contact", "sliding", "chamfer", "insertion"];
+
+/// Parses `1..20`, `1..=20`, `1,2,5` or `7`.
+fn parse_m(s: &str) -> anyhow::Result<Vec<usize>> {
+    let s = s.trim();
+    let num = |t: &str| -> anyhow::Result<usize> {
+        t.trim()
+            .parse::<usize>()
+            .with_context(|| format!("--m: {t:?} is not a positive integer (e.g. --m 1..20)"))
+    };
+    let ms: Vec<usize> = if let Some((a, b)) = s.split_once("..") {
+        let b = b.strip_prefix('=').unwrap_or(b);
+        let (a, b) = (num(a)?, num(b)?);
+        if a > b {
+            bail!("--m: empty range {s:?} (expected A..B with A <= B, inclusive)");
+        }
+        (a..=b).collect()
+    } else {
+        s.split(',').map(num).collect::<anyhow::Result<_>>()?
+    };
+    if ms.is_empty() || ms.contains(&0) {
+        bail!("--m: {s:?} must list component counts >= 1 (e.g. 1..20)");
+    }
+    Ok(ms)
+}
+
+/// Samples grouped by phase label: label -> row-major `n x 6`.
+type Phases = BTreeMap<u32, Vec<f64>>;
+
+/// Reads labelled wrench samples from one CSV file.
+fn read_csv(path: &Path, phases: &mut Phases) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut cols: Option<([usize; 6], usize, usize)> = None;
+    for (lineno, line) in text.lines().enumerate() {
+        let line_no = lineno + 1;
+        let t = line.trim();
+        if t.is_empty() || t.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = t.split(',').map(str::trim).collect();
+        let Some((idx, phase_col, width)) = cols else {
+            let find = |name: &str| fields.iter().position(|f| *f == name);
+            let mut idx = [0usize; 6];
+            for (k, name) in CHANNELS.iter().enumerate() {
+                idx[k] = find(name).with_context(|| {
+                    format!(
+                        "{}: line {line_no}: header lacks column {name:?} (expected t,fx,fy,fz,tx,ty,tz,phase)",
+                        path.display()
+                    )
+                })?;
+            }
+            let p = find("phase").with_context(|| {
+                format!(
+                    "{}: line {line_no}: header lacks column \"phase\"",
+                    path.display()
+                )
+            })?;
+            cols = Some((idx, p, fields.len()));
+            continue;
+        };
+        if fields.len() != width {
+            bail!(
+                "{}: line {line_no}: {} fields, header has {width}",
+                path.display(),
+                fields.len()
+            );
+        }
+        let parse = |c: usize| -> anyhow::Result<f64> {
+            fields[c].parse::<f64>().with_context(|| {
+                format!(
+                    "{}: line {line_no}, column {}: {:?} is not a number",
+                    path.display(),
+                    c + 1,
+                    fields[c]
+                )
+            })
+        };
+        let label = parse(phase_col)?;
+        if !(label >= 0.0 && label.fract() == 0.0 && label < 256.0) {
+            bail!(
+                "{}: line {line_no}, column {}: phase {label} is not a label 0..=255",
+                path.display(),
+                phase_col + 1
+            );
+        }
+        if label == 0.0 {
+            continue;
+        }
+        let row = phases.entry(label as u32).or_default();
+        for &c in &idx {
+            row.push(parse(c)?);
+        }
+    }
+    if cols.is_none() {
+        bail!("{}: no header line", path.display());
+    }
+    Ok(())
+}
+
+/// Runs the sweep.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let ms = parse_m(&args.m)?;
+    let covariance: CovarianceType = args
+        .covariance
+        .parse()
+        .with_context(|| format!("--covariance {:?}", args.covariance))?;
+    let mut phases = Phases::new();
+    for p in &args.input {
+        read_csv(p, &mut phases)?;
+    }
+    if phases.is_empty() {
+        bail!("no labelled samples (phase >= 1) in the input");
+    }
+    let params: Vec<GmmParams> = ms
+        .iter()
+        .map(|&m| {
+            GmmParams::new(m)
+                .covariance_type(covariance)
+                .tol(args.tol)
+                .max_iter(args.max_iter)
+                .seed(args.seed)
+                .n_init(args.n_init)
+                .reg_covar(args.reg_covar)
+                .standardize(args.standardize)
+        })
+        .collect();
+    for p in &params {
+        p.validate()?;
+    }
+    let mut jobs = Vec::new();
+    for p in &params {
+        for data in phases.values() {
+            jobs.push(FitJob {
+                data,
+                dim: 6,
+                params: p,
+            });
+        }
+    }
+    let start = Instant::now();
+    let results = fit_many(&jobs, args.threads);
+    // Scoring is part of the sweep (scikit-learn's side calls `score` too).
+    let scored: Vec<anyhow::Result<(f64, usize, bool, f64)>> = results
+        .into_iter()
+        .zip(&jobs)
+        .map(|(r, j)| {
+            let r = r?;
+            let t = Instant::now();
+            let ll = r.model.mean_log_likelihood(j.data);
+            Ok((
+                ll,
+                r.n_iter,
+                r.converged,
+                r.seconds + t.elapsed().as_secs_f64(),
+            ))
+        })
+        .collect();
+    let total_seconds = start.elapsed().as_secs_f64();
+
+    let mut sweep = Vec::new();
+    let n_phases = phases.len();
+    println!(
+        "{:>3} {:>6} {:>8} {:>12} {:>5} {:>5} {:>9}",
+        "M", "phase", "samples", "mean_ll", "iter", "conv", "seconds"
+    );
+    for (mi, &m) in ms.iter().enumerate() {
+        let mut entries = Vec::new();
+        let mut seconds = 0.0;
+        for (pi, (&label, data)) in phases.iter().enumerate() {
+            let (ll, iters, conv, secs) = match &scored[mi * n_phases + pi] {
+                Ok(v) => *v,
+                Err(e) => bail!("fit M = {m}, phase {label}: {e}"),
+            };
+            seconds += secs;
+            let samples = data.len() / 6;
+            println!(
+                "{m:>3} {label:>6} {samples:>8} {ll:>12.5} {iters:>5} {:>5} {secs:>9.5}",
+                if conv { "yes" } else { "no" }
+            );
+            entries.push(serde_json::json!({
+                "phase": label,
+                "name": PHASE_NAMES.get(label as usize - 1).copied().unwrap_or(""),
+                "samples": samples,
+                "mean_log_likelihood": ll,
+                "iterations": iters,
+                "converged": conv,
+                "seconds": secs,
+            }));
+        }
+        sweep.push(serde_json::json!({"m": m, "seconds": seconds, "phases": entries}));
+    }
+    println!(
+        "total: {total_seconds:.4} s for {} fits ({} phases x {} values of M), threads = {}",
+        jobs.len(),
+        n_phases,
+        ms.len(),
+        args.threads
+    );
+    let report = serde_json::json!({
+        "total_seconds": total_seconds,
+        "threads": args.threads,
+        "covariance": args.covariance,
+        "tol": args.tol,
+        "max_iter": args.max_iter,
+        "seed": args.seed,
+        "n_init": args.n_init,
+        "reg_covar": args.reg_covar,
+        "standardize": args.standardize,
+        "sweep": sweep,
+    });
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn m_ranges() {
+        assert_eq!(parse_m("1..3").unwrap(), vec![1, 2, 3]);
+        assert_eq!(parse_m("2..=4").unwrap(), vec![2, 3, 4]);
+        assert_eq!(parse_m("1,5").unwrap(), vec![1, 5]);
+        assert_eq!(parse_m("7").unwrap(), vec![7]);
+        assert!(parse_m("0..3").is_err());
+        assert!(parse_m("5..2").is_err());
+        assert!(parse_m("x").is_err());
+    }
+
+    #[test]
+    fn csv_any_column_order_with_comments() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.csv");
+        std::fs::write(
+            &p,
+            "# a comment\nphase,tz,ty,tx,fz,fy,fx,t\n1,6,5,4,3,2,1,0.0\n\n0,1,1,1,1,1,1,0.1\n2,1,2,3,4,5,6,0.2\n",
+        )
+        .unwrap();
+        let mut ph = Phases::new();
+        read_csv(&p, &mut ph).unwrap();
+        assert_eq!(ph[&1], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(ph[&2], vec![6.0, 5.0, 4.0, 3.0, 2.0, 1.0]);
+        std::fs::write(&p, "t,fx,fy,fz,tx,ty,tz,phase\n0,1,2,3,x,5,6,1\n").unwrap();
+        let e = read_csv(&p, &mut Phases::new()).unwrap_err().to_string();
+        assert!(e.contains("line 2, column 5"), "{e}");
+    }
 }

@@ -1,10 +1,237 @@
-//! Bring-up placeholder: replaced by the subcommand's implementation before it lands.
+//! `contactd watch`: a terminal subscriber.
+//!
+//! Prints the live phase, a posterior bar, the margin, flags and, when the daemon forwards a
+//! ground-truth label, a running contact-state recognition rate (CSR, filtered decision vs.
+//! truth). Lines are throttled to `--interval-ms`; the CSR counts every sample received.
+//! `--json` prints every sample's raw JSON text (one per line, for `jq`); `--status` prints the
+//! daemon's status JSON and exits.
 
-/// Arguments (none yet).
+use std::io::Write;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+use crate::publish::client::{self, Message, SubscribeOptions, Subscriber};
+use crate::publish::protocol::{Encoding, NO_DECISION, SampleRepr, flags};
+
+/// Arguments of `contactd watch`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The daemon's publish address (`publish.listen`).
+    #[arg(long, default_value = "127.0.0.1:49950")]
+    pub daemon: SocketAddr,
+    /// Print each sample as raw JSON (subscribes with the JSON encoding).
+    #[arg(long)]
+    pub json: bool,
+    /// Receive only every Nth sample.
+    #[arg(long, default_value_t = 1)]
+    pub decimate: u16,
+    /// Print the daemon's status JSON and exit.
+    #[arg(long)]
+    pub status: bool,
+    /// Shortest time between two status lines, ms (JSON mode prints every sample).
+    #[arg(long, default_value_t = 100)]
+    pub interval_ms: u64,
+    /// Exit after this many samples (0 = run until interrupted).
+    #[arg(long, default_value_t = 0)]
+    pub count: u64,
+    /// Exit after this many seconds (0 = run until interrupted).
+    #[arg(long, default_value_t = 0.0)]
+    pub duration: f64,
+}
 
-/// Not built yet.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("this subcommand is not built yet")
+/// Running CSR against the truth slot.
+#[derive(Debug, Default)]
+struct Score {
+    scored: u64,
+    correct: u64,
+    correct_raw: u64,
+}
+
+impl Score {
+    fn add(&mut self, s: &SampleRepr) {
+        if s.truth_phase > 0 && s.valid {
+            self.scored += 1;
+            self.correct += u64::from(s.decision_filtered_label() == s.truth_phase);
+            self.correct_raw += u64::from(s.decision_label() == s.truth_phase);
+        }
+    }
+    fn csr(&self) -> Option<(f64, f64)> {
+        (self.scored > 0).then(|| {
+            (
+                100.0 * self.correct as f64 / self.scored as f64,
+                100.0 * self.correct_raw as f64 / self.scored as f64,
+            )
+        })
+    }
+}
+
+fn name(phases: &[String], d: u8) -> &str {
+    if d == NO_DECISION {
+        "-"
+    } else {
+        phases.get(d as usize).map_or("?", String::as_str)
+    }
+}
+
+fn bar(p: f64, width: usize) -> String {
+    let p = if p.is_finite() {
+        p.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let full = (p * width as f64).round() as usize;
+    format!("{}{}", "#".repeat(full), ".".repeat(width - full))
+}
+
+/// One status line for a sample.
+fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
+    let d = s.decision_filtered;
+    let p = if d == NO_DECISION {
+        0.0
+    } else {
+        s.posterior_filtered[d as usize]
+    };
+    let fl: Vec<&str> = flags::names(s.flags).collect();
+    let truth = if s.truth_phase > 0 {
+        let t = (s.truth_phase - 1) as u8;
+        name(phases, t).to_owned()
+    } else {
+        "-".to_owned()
+    };
+    let csr = score.csr().map_or("CSR -".to_owned(), |(f, r)| {
+        format!("CSR {f:5.1}% (raw {r:5.1}%, n={})", score.scored)
+    });
+    format!(
+        "seq {:>8} {}/{:<7} {:<12} [{}] {:4.2} margin {:>8.2} raw {:<12} truth {:<12} {}{}",
+        s.seq,
+        s.state.name(),
+        s.quality.name(),
+        name(phases, d),
+        bar(p, 20),
+        p,
+        s.margin_filtered,
+        name(phases, s.decision),
+        truth,
+        csr,
+        if fl.is_empty() {
+            String::new()
+        } else {
+            format!(" flags {}", fl.join(","))
+        }
+    )
+}
+
+/// Runs `contactd watch`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.status {
+        let v = client::status(args.daemon)
+            .with_context(|| format!("status query to {}", args.daemon))?;
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    let opts = SubscribeOptions {
+        encoding: Some(if args.json {
+            Encoding::Json
+        } else {
+            Encoding::Binary
+        }),
+        decimation: args.decimate,
+        ..Default::default()
+    };
+    let mut sub = Subscriber::connect(args.daemon, opts)
+        .with_context(|| format!("subscribing to {}", args.daemon))?;
+    let phases = sub.phases().to_vec();
+    let out = std::io::stdout();
+    let mut out = out.lock();
+    if !args.json {
+        writeln!(
+            out,
+            "subscribed to {} (lease {:?}, decimation {}, phases: {})",
+            args.daemon,
+            sub.lease(),
+            sub.decimation(),
+            if phases.is_empty() {
+                "none (no model)".to_owned()
+            } else {
+                phases.join(", ")
+            }
+        )?;
+    }
+    let start = Instant::now();
+    let interval = Duration::from_millis(args.interval_ms);
+    let mut last_print: Option<Instant> = None;
+    let mut last_decision = NO_DECISION;
+    let mut score = Score::default();
+    let mut n = 0u64;
+    loop {
+        if args.duration > 0.0 && start.elapsed().as_secs_f64() >= args.duration {
+            break;
+        }
+        if args.count > 0 && n >= args.count {
+            break;
+        }
+        match sub.recv(Duration::from_millis(200))? {
+            Some(Message::Sample(s)) => {
+                n += 1;
+                score.add(&s);
+                if args.json {
+                    out.write_all(sub.last_datagram())?;
+                    out.write_all(b"\n")?;
+                    continue;
+                }
+                let due = last_print.is_none_or(|t| t.elapsed() >= interval);
+                if due || s.decision_filtered != last_decision || s.flags != 0 {
+                    writeln!(out, "{}", line(&s, &phases, &score))?;
+                    last_print = Some(Instant::now());
+                    last_decision = s.decision_filtered;
+                }
+            }
+            Some(Message::Resubscribed { lease_id }) if !args.json => {
+                writeln!(out, "lease lost; resubscribed (lease {lease_id:#x})")?;
+            }
+            Some(Message::Resubscribed { .. }) => {}
+            None => {}
+        }
+    }
+    if !args.json {
+        let csr = score.csr().map_or("no truth labels".to_owned(), |(f, r)| {
+            format!(
+                "CSR {f:.2}% filtered, {r:.2}% raw over {} samples",
+                score.scored
+            )
+        });
+        writeln!(out, "received {n} samples; {csr}")?;
+    }
+    sub.close().context("unsubscribing")?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_shows_phase_bar_truth_and_flags() {
+        let phases: Vec<String> = vec!["approach".into(), "contact".into()];
+        let mut s = SampleRepr {
+            n_phases: 2,
+            decision: 0,
+            decision_filtered: 1,
+            valid: true,
+            truth_phase: 2,
+            flags: flags::GAP_FILLED,
+            ..Default::default()
+        };
+        s.posterior_filtered[1] = 0.5;
+        let mut score = Score::default();
+        score.add(&s);
+        let l = line(&s, &phases, &score);
+        assert!(l.contains("contact"), "{l}");
+        assert!(l.contains("[##########..........] 0.50"), "{l}");
+        assert!(l.contains("truth contact"), "{l}");
+        assert!(l.contains("CSR 100.0% (raw   0.0%, n=1)"), "{l}");
+        assert!(l.contains("flags gap_filled"), "{l}");
+    }
 }

@@ -1,0 +1,64 @@
+//! The daemon's one clock module: every timestamp in the daemon comes from here.
+//!
+//! Contract: both functions read the kernel clock with `clock_gettime` (vDSO, no system call in
+//! the common case), never allocate, never lock and never panic, so they are safe on the
+//! real-time thread. `mono_ns` is `CLOCK_MONOTONIC` (an arbitrary epoch, never steps backwards:
+//! use it for latencies and the FRI watchdog); `realtime_ns` is `CLOCK_REALTIME` since the Unix
+//! epoch (use it for MCAP log times and wire receive times that other machines compare).
+
+use core::time::Duration;
+
+fn read(clock: libc::clockid_t) -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // `clock_gettime` writes a timespec we own; with a valid clock id and pointer it cannot fail
+    // on Linux. If it ever did, the zeroed timespec gives 0 rather than garbage.
+    let rc = libc_clock_gettime(clock, &mut ts);
+    if rc != 0 {
+        return 0;
+    }
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+// libc's `clock_gettime` is a plain FFI call; the `libc` crate marks it `unsafe`. The workspace
+// denies `unsafe_code`, so the one call is isolated here with its justification.
+#[allow(unsafe_code)]
+fn libc_clock_gettime(clock: libc::clockid_t, ts: &mut libc::timespec) -> libc::c_int {
+    // SAFETY: `ts` is a valid, exclusive, properly aligned `timespec` for the duration of the
+    // call, and `clock` is one of the two constants below, both supported by Linux.
+    unsafe { libc::clock_gettime(clock, ts) }
+}
+
+/// Nanoseconds on `CLOCK_MONOTONIC` (arbitrary epoch, steady).
+pub fn mono_ns() -> u64 {
+    read(libc::CLOCK_MONOTONIC)
+}
+
+/// Nanoseconds since the Unix epoch on `CLOCK_REALTIME` (may step when NTP corrects).
+pub fn realtime_ns() -> u64 {
+    read(libc::CLOCK_REALTIME)
+}
+
+/// `mono_ns()` as a `Duration`, the time base `contactd_fri::session` expects.
+pub fn mono() -> Duration {
+    Duration::from_nanos(mono_ns())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_never_goes_back_and_realtime_is_after_2020() {
+        let a = mono_ns();
+        let b = mono_ns();
+        assert!(b >= a);
+        assert!(a > 0);
+        // 2020-01-01T00:00:00Z in ns: a clock reading before that means the wrong clock id.
+        assert!(realtime_ns() > 1_577_836_800_000_000_000);
+    }
+}

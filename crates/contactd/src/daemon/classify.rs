@@ -1,0 +1,238 @@
+//! The classifier thread: FRI ring → online classifier → publisher ring + recorder ring.
+//!
+//! Contract: every sample popped becomes exactly one [`ClassifiedSample`] with the next daemon
+//! sequence number, in order. Before classifying a measurement whose controller counter jumped
+//! (`missing_before > 0`) the filter is advanced over the missing cycles by prediction only
+//! ([`OnlineClassifier::skip`]) and the sample is flagged `GAP_FILLED`, so decisions stay
+//! aligned with controller time across losses. A `CONTROLLER_LOST` marker is passed on without
+//! touching the filter; a `CONTROLLER_RESTARTED` sample resets it (a new session is a new run).
+//! Without a model every output has `valid = false` and the `NO_MODEL` flag. A full downstream
+//! ring drops that sample for that consumer only, counts it and flags the next one it gets
+//! `RING_OVERFLOW`. The thread parks with a short timeout (and is unparked by the FRI thread)
+//! rather than spinning; it ends when the FRI side has hung up and the ring is empty.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::time::Duration;
+
+use contactd_classifier::{OnlineClassifier, Output};
+
+use super::sample::{ClassifiedSample, WrenchSample, flags};
+use crate::clock;
+use crate::telemetry::Telemetry;
+
+/// Longest park between ring checks: bounds added latency if an unpark is missed.
+pub const PARK: Duration = Duration::from_micros(500);
+
+/// The classifier thread's state.
+#[derive(Debug)]
+pub struct ClassifyLoop {
+    /// Samples from the FRI thread.
+    pub rx: rtrb::Consumer<WrenchSample>,
+    /// To the publisher (if any).
+    pub to_publish: Option<rtrb::Producer<ClassifiedSample>>,
+    /// To the recorder (if any).
+    pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
+    /// Threads to wake after pushing (the recorder parks).
+    pub wake: Vec<std::thread::Thread>,
+    /// Wakes the publisher after pushing (it otherwise drains on its own tick).
+    pub publish_notify: Option<crate::publish::PublishNotifier>,
+    /// The classifier, when a model is loaded.
+    pub classifier: Option<OnlineClassifier>,
+    /// Shared counters.
+    pub telemetry: Arc<Telemetry>,
+    seq: u64,
+    publish_overflow: bool,
+    record_overflow: bool,
+}
+
+impl ClassifyLoop {
+    /// Builds the loop; nothing runs until [`ClassifyLoop::run`].
+    pub fn new(
+        rx: rtrb::Consumer<WrenchSample>,
+        to_publish: Option<rtrb::Producer<ClassifiedSample>>,
+        to_record: Option<rtrb::Producer<ClassifiedSample>>,
+        classifier: Option<OnlineClassifier>,
+        telemetry: Arc<Telemetry>,
+    ) -> ClassifyLoop {
+        ClassifyLoop {
+            rx,
+            to_publish,
+            to_record,
+            wake: Vec::new(),
+            publish_notify: None,
+            classifier,
+            telemetry,
+            seq: 0,
+            publish_overflow: false,
+            record_overflow: false,
+        }
+    }
+
+    /// Classifies one sample (no allocation).
+    pub fn classify(&mut self, s: &WrenchSample) -> ClassifiedSample {
+        let mut out = Output::default();
+        let mut fl = s.flags;
+        let p = &self.telemetry.pipe;
+        if fl & flags::CONTROLLER_RESTARTED != 0
+            && let Some(c) = self.classifier.as_mut()
+        {
+            c.reset();
+        }
+        if fl & flags::CONTROLLER_LOST == 0 {
+            if s.missing_before > 0 {
+                fl |= flags::GAP_FILLED;
+                p.gap_filled.fetch_add(1, Relaxed);
+                if let Some(c) = self.classifier.as_mut() {
+                    c.skip(s.missing_before);
+                }
+            }
+            let w = s.wrench.map(f64::from);
+            if !w.iter().all(|v| v.is_finite()) {
+                fl |= flags::INVALID_WRENCH;
+                p.invalid_wrench.fetch_add(1, Relaxed);
+            }
+            match self.classifier.as_mut() {
+                Some(c) => c.step(&w, &mut out),
+                None => fl |= flags::NO_MODEL,
+            }
+            if out.valid && s.truth_phase > 0 {
+                p.truth_scored.fetch_add(1, Relaxed);
+                let truth = s.truth_phase as u32;
+                if u32::from(out.decision) + 1 == truth {
+                    p.truth_match.fetch_add(1, Relaxed);
+                }
+                if u32::from(out.decision_filtered) + 1 == truth {
+                    p.truth_match_filtered.fetch_add(1, Relaxed);
+                }
+            }
+        } else if self.classifier.is_none() {
+            fl |= flags::NO_MODEL;
+        }
+        out.valid &= fl & flags::INVALID_WRENCH == 0;
+        self.seq += 1;
+        p.classified.fetch_add(1, Relaxed);
+        ClassifiedSample {
+            seq: self.seq,
+            sample: *s,
+            output: out,
+            flags: fl,
+            classified_mono_ns: clock::mono_ns(),
+        }
+    }
+
+    /// Pops and forwards everything available; returns how many samples it handled.
+    pub fn drain(&mut self) -> usize {
+        let mut n = 0;
+        while let Ok(s) = self.rx.pop() {
+            let c = self.classify(&s);
+            let p = &self.telemetry.pipe;
+            if let Some(tx) = self.to_publish.as_mut() {
+                let mut c2 = c;
+                if self.publish_overflow {
+                    c2.flags |= flags::RING_OVERFLOW;
+                }
+                self.publish_overflow = tx.push(c2).is_err();
+                if self.publish_overflow {
+                    p.publish_ring_drops.fetch_add(1, Relaxed);
+                }
+            }
+            if let Some(tx) = self.to_record.as_mut() {
+                let mut c2 = c;
+                if self.record_overflow {
+                    c2.flags |= flags::RING_OVERFLOW;
+                }
+                self.record_overflow = tx.push(c2).is_err();
+                if self.record_overflow {
+                    p.record_ring_drops.fetch_add(1, Relaxed);
+                }
+            }
+            n += 1;
+        }
+        if n > 0 {
+            if let Some(p) = &self.publish_notify {
+                p.notify();
+            }
+            for t in &self.wake {
+                t.unpark();
+            }
+        }
+        n
+    }
+
+    /// Runs until the FRI thread has dropped its producer and the ring is drained.
+    pub fn run(mut self) {
+        loop {
+            let n = self.drain();
+            if n == 0 {
+                if self.rx.is_abandoned() && self.rx.is_empty() {
+                    break;
+                }
+                std::thread::park_timeout(PARK);
+            }
+        }
+        // Dropping the producers here tells the publisher and recorder the stream ended.
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use contactd_fri::wire::{FriQuality, FriState};
+
+    fn sample(seq: u16, missing: u32, fl: u32, truth: i32) -> WrenchSample {
+        WrenchSample {
+            fri_seq: seq,
+            fri_timestamp: 0.0,
+            recv_realtime_ns: 0,
+            recv_mono_ns: 0,
+            reply_mono_ns: 0,
+            wrench: [0.0, 0.0, -1.0, 0.0, 0.0, 0.0],
+            state: FriState::Mon,
+            quality: FriQuality::Perfect,
+            truth_phase: truth,
+            missing_before: missing,
+            flags: fl,
+        }
+    }
+
+    #[test]
+    fn no_model_flags_every_sample_and_numbers_them() {
+        let (mut tx, rx) = rtrb::RingBuffer::new(16);
+        let (ptx, mut prx) = rtrb::RingBuffer::new(2);
+        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let mut l = ClassifyLoop::new(rx, Some(ptx), None, None, t.clone());
+        tx.push(sample(1, 0, 0, 1)).unwrap();
+        tx.push(sample(4, 2, 0, 1)).unwrap();
+        tx.push(sample(4, 0, flags::CONTROLLER_LOST, 0)).unwrap();
+        tx.push(sample(5, 0, 0, 1)).unwrap();
+        assert_eq!(l.drain(), 4);
+        let a = prx.pop().unwrap();
+        let b = prx.pop().unwrap();
+        assert!(prx.pop().is_err(), "ring of 2 keeps 2");
+        assert_eq!((a.seq, b.seq), (1, 2));
+        assert!(!a.output.valid && a.flags & flags::NO_MODEL != 0);
+        assert!(b.flags & flags::GAP_FILLED != 0);
+        assert_eq!(t.pipe.publish_ring_drops.load(Relaxed), 2);
+        assert_eq!(t.pipe.gap_filled.load(Relaxed), 1);
+        // The next sample after drops carries RING_OVERFLOW.
+        tx.push(sample(6, 0, 0, 1)).unwrap();
+        l.drain();
+        let c = prx.pop().unwrap();
+        assert_eq!(c.seq, 5);
+        assert!(c.flags & flags::RING_OVERFLOW != 0);
+    }
+
+    #[test]
+    fn non_finite_wrench_is_flagged_invalid() {
+        let (_tx, rx) = rtrb::RingBuffer::new(4);
+        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let mut l = ClassifyLoop::new(rx, None, None, None, t.clone());
+        let mut s = sample(1, 0, 0, 0);
+        s.wrench[2] = f32::NAN;
+        let c = l.classify(&s);
+        assert!(c.flags & flags::INVALID_WRENCH != 0);
+        assert!(!c.output.valid);
+        assert_eq!(t.pipe.invalid_wrench.load(Relaxed), 1);
+    }
+}

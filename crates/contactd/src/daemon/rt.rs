@@ -1,0 +1,379 @@
+//! The real-time FRI thread: receive → parse → session → reply → push one [`WrenchSample`].
+//!
+//! Contract (checked by `tests/rt_no_alloc.rs` with a counting allocator):
+//! - After [`RtLoop::new`] nothing here allocates, locks, logs or does I/O other than the one
+//!   socket: state is owned and preallocated (receive and reply buffers, the session with its
+//!   fixed event queue, the ring producer, a fixed-bounds histogram), counters are `Relaxed`
+//!   atomics with this thread as their only writer.
+//! - Each fresh measurement is answered *first*, to the source address and port it came from,
+//!   before any other work; the time from receive to reply-sent is recorded.
+//! - Every datagram is counted once by outcome: rejected (by [`RejectReason`]), duplicate,
+//!   reordered, or fresh (first / next / gap / restart), so the counters add up exactly.
+//!   Datagrams from sources off the allow-list are dropped by the socket and counted there.
+//! - Then a [`WrenchSample`] goes into the ring; a full ring drops it and counts the drop
+//!   (never blocks). The watchdog (`Session::poll_timeout`) pushes a `CONTROLLER_LOST` marker
+//!   after `watchdog_cycles` silent periods; a restarted controller is simply a new session
+//!   state (`CONTROLLER_RESTARTED`), the daemon keeps running. A CMD→MON fallback flags the
+//!   sample (`FALLBACK_TO_MON`) and counts.
+//! - The thread sleeps in the kernel (blocking receive with a timeout), never spins.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+use std::time::Duration;
+
+use contactd_fri::session::{Accepted, Event, Session};
+use contactd_fri::socket::FriSocket;
+use contactd_fri::wire::{CMD_LEN, FriQuality, FriState, MsrRepr, RejectReason};
+
+use super::sample::{WrenchSample, flags};
+use crate::clock;
+use crate::telemetry::{LatencyExchange, REJECT_SLOTS, Telemetry};
+
+/// Receive buffer size: larger than a measurement so oversized datagrams are seen as such.
+pub const RECV_BUF: usize = contactd_fri::socket::RECV_BUF_LEN;
+
+/// How often the reply-latency histogram is handed to the telemetry thread.
+pub const HAND_OVER_EVERY: Duration = Duration::from_millis(100);
+
+/// Counter slot of a rejection reason.
+pub const fn reject_index(r: RejectReason) -> usize {
+    let i = r.index();
+    if i < REJECT_SLOTS {
+        i
+    } else {
+        REJECT_SLOTS - 1
+    }
+}
+
+/// Names of the counter slots, for [`Telemetry::new`].
+pub fn reject_names() -> [&'static str; REJECT_SLOTS] {
+    let mut names = [""; REJECT_SLOTS];
+    for r in RejectReason::ALL {
+        names[reject_index(r)] = r.as_str();
+    }
+    names
+}
+
+/// What one [`RtLoop::step`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Step {
+    /// The receive timed out (the watchdog may have fired).
+    Idle,
+    /// A datagram was handled (answered or not).
+    Datagram,
+    /// A receive error other than a timeout.
+    Error,
+}
+
+/// Everything the loop owns; build it on any thread, run it on the FRI thread.
+#[derive(Debug)]
+pub struct RtLoop {
+    socket: FriSocket,
+    session: Session,
+    tx: rtrb::Producer<WrenchSample>,
+    telemetry: Arc<Telemetry>,
+    latency: LatencyExchange,
+    wake: Option<std::thread::Thread>,
+    shutdown: Arc<AtomicBool>,
+    truth_slot: usize,
+    max_wait: Duration,
+    current_wait: Duration,
+    rx_buf: [u8; RECV_BUF],
+    tx_buf: [u8; CMD_LEN],
+    last_sample: Option<WrenchSample>,
+    overflowed: bool,
+    last_hand_over_ns: u64,
+    foreign_seen: u64,
+}
+
+impl RtLoop {
+    /// `truth_slot` is KRL numbering (1..=16: `$FRI_TO_INT[n]`); `max_wait` is the longest
+    /// blocking receive (bounds shutdown latency). `wake` is unparked after every push.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        socket: FriSocket,
+        session: Session,
+        tx: rtrb::Producer<WrenchSample>,
+        telemetry: Arc<Telemetry>,
+        latency: LatencyExchange,
+        wake: Option<std::thread::Thread>,
+        shutdown: Arc<AtomicBool>,
+        truth_slot: u8,
+        max_wait: Duration,
+    ) -> RtLoop {
+        RtLoop {
+            socket,
+            session,
+            tx,
+            telemetry,
+            latency,
+            wake,
+            shutdown,
+            truth_slot: usize::from(truth_slot.clamp(1, 16)) - 1,
+            max_wait,
+            current_wait: Duration::ZERO,
+            rx_buf: [0; RECV_BUF],
+            tx_buf: [0; CMD_LEN],
+            last_sample: None,
+            overflowed: false,
+            last_hand_over_ns: clock::mono_ns(),
+            foreign_seen: 0,
+        }
+    }
+
+    /// The bound FRI address.
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// Runs until the shutdown flag is set.
+    pub fn run(mut self) {
+        while !self.shutdown.load(Relaxed) {
+            self.step();
+        }
+        // Final hand-over so the summary has every latency; the ring side drops last.
+        self.latency.hand_over();
+    }
+
+    /// One receive (or timeout) and everything that follows from it.
+    pub fn step(&mut self) -> Step {
+        self.arm_timeout();
+        let step = match self.socket.recv(&mut self.rx_buf) {
+            Ok(Some((len, from))) => {
+                self.on_datagram(len, from);
+                Step::Datagram
+            }
+            Ok(None) => Step::Idle,
+            Err(_) => {
+                self.telemetry.fri.recv_errors.fetch_add(1, Relaxed);
+                Step::Error
+            }
+        };
+        self.sync_foreign();
+        let now = clock::mono();
+        if let Some(deadline) = self.session.poll_timeout()
+            && now >= deadline
+        {
+            self.session.on_timeout(now);
+            let fl = self.drain_events();
+            if fl & flags::CONTROLLER_LOST != 0 {
+                self.push_lost_marker();
+            }
+        }
+        let now_ns = clock::mono_ns();
+        if now_ns.saturating_sub(self.last_hand_over_ns) >= HAND_OVER_EVERY.as_nanos() as u64 {
+            // No spare available means the telemetry thread is behind: keep filling the
+            // current histogram and try again next period (nothing is lost).
+            let _ = self.latency.hand_over();
+            self.last_hand_over_ns = now_ns;
+        }
+        step
+    }
+
+    /// Sets the receive timeout to the watchdog deadline when a controller is active (so
+    /// silence is noticed on time) and to `max_wait` otherwise. Changes it only when it moves
+    /// by more than a quarter, which in steady state is never.
+    fn arm_timeout(&mut self) {
+        let now = clock::mono();
+        let want = match self.session.poll_timeout() {
+            Some(deadline) => deadline
+                .saturating_sub(now)
+                .max(Duration::from_micros(100))
+                .min(self.max_wait),
+            None => self.max_wait,
+        };
+        let cur = self.current_wait;
+        if (cur.is_zero() || want < cur.mul_f32(0.75) || want > cur.mul_f32(1.25))
+            && self.socket.set_read_timeout(Some(want)).is_ok()
+        {
+            self.current_wait = want;
+        }
+    }
+
+    fn sync_foreign(&mut self) {
+        let n = self.socket.foreign_dropped();
+        if n != self.foreign_seen {
+            let d = n.saturating_sub(self.foreign_seen);
+            self.telemetry.fri.foreign.fetch_add(d, Relaxed);
+            self.telemetry.fri.datagrams.fetch_add(d, Relaxed);
+            self.foreign_seen = n;
+        }
+    }
+
+    fn on_datagram(&mut self, len: usize, from: SocketAddr) {
+        let recv_mono_ns = clock::mono_ns();
+        let recv_realtime_ns = clock::realtime_ns();
+        let c = &self.telemetry.fri;
+        c.datagrams.fetch_add(1, Relaxed);
+        let msr = match MsrRepr::parse(&self.rx_buf[..len.min(RECV_BUF)]) {
+            Ok(m) => m,
+            Err(e) => {
+                c.rejected.fetch_add(1, Relaxed);
+                c.rejected_by_reason[reject_index(e.kind())].fetch_add(1, Relaxed);
+                return;
+            }
+        };
+        let now = std::time::Duration::from_nanos(recv_mono_ns);
+        let outcome = self.session.on_measurement(now, &msr);
+        // Answer first: nothing else happens between the session step and the send.
+        let mut reply_mono_ns = 0;
+        if let Some(n) = self.session.poll_transmit(now, &mut self.tx_buf) {
+            match self.socket.send_to(&self.tx_buf[..n], from) {
+                Ok(_) => {
+                    reply_mono_ns = clock::mono_ns();
+                    c.replied.fetch_add(1, Relaxed);
+                    self.latency
+                        .record(reply_mono_ns.saturating_sub(recv_mono_ns));
+                }
+                Err(_) => {
+                    c.reply_errors.fetch_add(1, Relaxed);
+                }
+            }
+        }
+        match outcome {
+            Accepted::Duplicate => {
+                c.duplicates.fetch_add(1, Relaxed);
+            }
+            Accepted::Reordered { .. } => {
+                c.reordered.fetch_add(1, Relaxed);
+            }
+            Accepted::First | Accepted::Next => {
+                c.seq_next.fetch_add(1, Relaxed);
+            }
+            Accepted::Gap { missing } => {
+                c.gaps.fetch_add(1, Relaxed);
+                c.missing.fetch_add(u64::from(missing), Relaxed);
+            }
+            Accepted::Restart { .. } => {
+                c.restarts.fetch_add(1, Relaxed);
+            }
+        }
+        let mut fl = self.drain_events();
+        if !outcome.is_fresh() {
+            return;
+        }
+        let c = &self.telemetry.fri;
+        c.accepted.fetch_add(1, Relaxed);
+        c.state.store(state_wire(msr.state), Relaxed);
+        c.quality.store(quality_wire(msr.quality), Relaxed);
+        if matches!(outcome, Accepted::Restart { .. }) {
+            fl |= flags::CONTROLLER_RESTARTED;
+        }
+        if self.overflowed {
+            fl |= flags::RING_OVERFLOW;
+        }
+        let sample = WrenchSample {
+            fri_seq: msr.send_seq,
+            fri_timestamp: msr.timestamp,
+            recv_realtime_ns,
+            recv_mono_ns,
+            reply_mono_ns,
+            wrench: msr.wrench(),
+            state: msr.state,
+            quality: msr.quality,
+            truth_phase: msr.krl.int[self.truth_slot],
+            missing_before: outcome.missing(),
+            flags: fl,
+        };
+        self.last_sample = Some(sample);
+        self.push(sample);
+    }
+
+    fn push(&mut self, sample: WrenchSample) {
+        self.overflowed = self.tx.push(sample).is_err();
+        if self.overflowed {
+            self.telemetry.fri.ring_drops.fetch_add(1, Relaxed);
+        }
+        if let Some(t) = &self.wake {
+            // A futex wake only if the classifier is parked; no allocation, no lock.
+            t.unpark();
+        }
+    }
+
+    fn push_lost_marker(&mut self) {
+        let now_rt = clock::realtime_ns();
+        let now_mono = clock::mono_ns();
+        let base = self.last_sample.unwrap_or(WrenchSample {
+            fri_seq: 0,
+            fri_timestamp: 0.0,
+            recv_realtime_ns: 0,
+            recv_mono_ns: 0,
+            reply_mono_ns: 0,
+            wrench: [0.0; 6],
+            state: FriState::Off,
+            quality: FriQuality::Unacceptable,
+            truth_phase: 0,
+            missing_before: 0,
+            flags: 0,
+        });
+        let marker = WrenchSample {
+            recv_realtime_ns: now_rt,
+            recv_mono_ns: now_mono,
+            reply_mono_ns: 0,
+            missing_before: 0,
+            flags: flags::CONTROLLER_LOST
+                | if self.overflowed {
+                    flags::RING_OVERFLOW
+                } else {
+                    0
+                },
+            ..base
+        };
+        self.push(marker);
+    }
+
+    /// Drains the session's events into counters and returns the flags they imply.
+    fn drain_events(&mut self) -> u32 {
+        let c = &self.telemetry.fri;
+        let mut fl = 0;
+        while let Some(ev) = self.session.poll_event() {
+            match ev {
+                Event::FallbackToMon { .. } => {
+                    c.fallbacks_to_mon.fetch_add(1, Relaxed);
+                    fl |= flags::FALLBACK_TO_MON;
+                }
+                Event::ControllerLost { .. } => {
+                    c.controller_lost.fetch_add(1, Relaxed);
+                    c.connected.store(false, Relaxed);
+                    fl |= flags::CONTROLLER_LOST;
+                }
+                Event::Connected { .. } | Event::Recovered { .. } => {
+                    c.connected.store(true, Relaxed);
+                }
+                Event::ControllerRestarted { .. } => {
+                    c.connected.store(true, Relaxed);
+                    fl |= flags::CONTROLLER_RESTARTED;
+                }
+                Event::StateChanged { .. }
+                | Event::QualityChanged { .. }
+                | Event::SequenceGap { .. }
+                | Event::Duplicate { .. }
+                | Event::Reordered { .. } => {}
+            }
+        }
+        fl
+    }
+
+    /// The session (for tests).
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+}
+
+fn state_wire(s: FriState) -> u8 {
+    match s {
+        FriState::Off => 0,
+        FriState::Mon => 1,
+        FriState::Cmd => 2,
+    }
+}
+
+fn quality_wire(q: FriQuality) -> u8 {
+    match q {
+        FriQuality::Unacceptable => 0,
+        FriQuality::Bad => 1,
+        FriQuality::Ok => 2,
+        FriQuality::Perfect => 3,
+    }
+}

@@ -1,0 +1,213 @@
+//! Proves the FRI loop allocation-free: the real `RtLoop::step` over a real loopback socket,
+//! with a counting global allocator that counts only on the thread running the loop, and only
+//! after warm-up. The counted stretch covers steady answering, a sequence gap, a duplicate, a
+//! rejected datagram, a watchdog expiry (lost marker), a controller restart, CMD→MON
+//! fallback and several latency hand-overs.
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::net::UdpSocket;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use contactd::daemon::rt::{RtLoop, reject_names};
+use contactd::daemon::sample::flags;
+use contactd::telemetry::{Telemetry, latency_exchange};
+use contactd_fri::session::{Session, SessionConfig};
+use contactd_fri::socket::{FriSocket, SocketOptions};
+use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
+
+struct Counting;
+
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    // `const` init and no destructor: reading it never allocates or registers anything.
+    static COUNT_HERE: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note() {
+    if COUNT_HERE.with(Cell::get) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: every method forwards to `System` with the caller's arguments unchanged, so the
+// `GlobalAlloc` contract holds exactly as it does for `System`; counting touches only an
+// atomic and a const thread-local `Cell`, neither of which allocates.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: forwarded unchanged (see the impl comment).
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: forwarded unchanged.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: forwarded unchanged.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        note();
+        // SAFETY: forwarded unchanged.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn msr(seq: u16, state: FriState) -> [u8; MSR_LEN] {
+    let m = MsrRepr {
+        send_seq: seq,
+        state,
+        // A long period (watchdog 3 x 50 ms) so a descheduled test thread on a busy machine
+        // never fires the watchdog by accident; the silence below is much longer.
+        desired_msr_sample_time: 0.05,
+        desired_cmd_sample_time: 0.05,
+        ..MsrRepr::default()
+    };
+    let mut buf = [0u8; MSR_LEN];
+    m.emit(&mut buf);
+    buf
+}
+
+#[test]
+fn rt_loop_does_not_allocate_after_warm_up() {
+    let socket = FriSocket::bind(
+        "127.0.0.1:0".parse().unwrap(),
+        &SocketOptions {
+            read_timeout: Some(Duration::from_millis(20)),
+            ..SocketOptions::default()
+        },
+    )
+    .unwrap();
+    let addr = socket.local_addr().unwrap();
+    let telemetry = Arc::new(Telemetry::new(reject_names(), false));
+    let (tx, mut rx) = rtrb::RingBuffer::new(8192);
+    let (latency, mut drain) = latency_exchange(4);
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let mut rt = RtLoop::new(
+        socket,
+        Session::new(SessionConfig::default()),
+        tx,
+        Arc::clone(&telemetry),
+        latency,
+        None,
+        Arc::clone(&shutdown),
+        8,
+        Duration::from_millis(20),
+    );
+
+    // The controller: a script of (datagram, pause-after) sent from another thread, replies
+    // read back and checked.
+    let done = Arc::new(AtomicBool::new(false));
+    let controller = {
+        let done = Arc::clone(&done);
+        std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+            s.set_read_timeout(Some(Duration::from_millis(500)))
+                .unwrap();
+            let mut replies = 0u64;
+            let mut rbuf = [0u8; 1024];
+            let mut send = |buf: &[u8], expect_reply: bool, replies: &mut u64| {
+                s.send_to(buf, addr).unwrap();
+                if expect_reply {
+                    let (n, _) = s.recv_from(&mut rbuf).unwrap();
+                    assert_eq!(n, CMD_LEN);
+                    let _ = CmdRepr::parse(&rbuf[..n]).unwrap();
+                    *replies += 1;
+                }
+            };
+            let pace = || std::thread::sleep(Duration::from_micros(300));
+            // Warm-up: 200 measurements (the loop is not counted yet).
+            for seq in 0..200u16 {
+                send(&msr(seq, FriState::Mon), true, &mut replies);
+                pace();
+            }
+            std::thread::sleep(Duration::from_millis(50)); // the test turns counting on here
+            let mut seq = 200u16;
+            for i in 0..600u32 {
+                let state = if (100..300).contains(&i) {
+                    FriState::Cmd
+                } else {
+                    FriState::Mon
+                };
+                send(&msr(seq, state), true, &mut replies);
+                pace();
+                match i {
+                    150 => seq = seq.wrapping_add(2), // with the +1 below: 2 missing
+                    200 => send(&msr(seq, state), false, &mut replies), // duplicate: not answered
+                    250 => send(&[0u8; 100], false, &mut replies), // rejected (too short)
+                    _ => {}
+                }
+                seq = seq.wrapping_add(1);
+            }
+            // Silence > 3 periods: the watchdog fires. Then a restarted controller.
+            std::thread::sleep(Duration::from_millis(400));
+            for seq in 40_000..40_200u16 {
+                send(&msr(seq, FriState::Mon), true, &mut replies);
+                pace();
+            }
+            done.store(true, Ordering::Relaxed);
+            replies
+        })
+    };
+    let drainer = {
+        let t = Arc::clone(&telemetry);
+        let done = Arc::clone(&done);
+        std::thread::spawn(move || {
+            while !done.load(Ordering::Relaxed) {
+                drain.drain_into(&t);
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            drain.drain_into(&t);
+        })
+    };
+
+    // Warm-up on this thread.
+    while telemetry.fri.accepted.load(Ordering::Relaxed) < 200 {
+        rt.step();
+    }
+    ALLOCS.store(0, Ordering::Relaxed);
+    COUNT_HERE.with(|c| c.set(true));
+    while !done.load(Ordering::Relaxed) {
+        rt.step();
+    }
+    COUNT_HERE.with(|c| c.set(false));
+    let allocs = ALLOCS.load(Ordering::Relaxed);
+    let replies = controller.join().unwrap();
+    drainer.join().unwrap();
+
+    let f = &telemetry.fri;
+    assert_eq!(
+        allocs, 0,
+        "the FRI loop allocated {allocs} times after warm-up"
+    );
+    // The counted stretch really exercised every path.
+    assert_eq!(replies, f.replied.load(Ordering::Relaxed));
+    assert_eq!(f.gaps.load(Ordering::Relaxed), 1);
+    assert_eq!(f.missing.load(Ordering::Relaxed), 2);
+    assert_eq!(f.duplicates.load(Ordering::Relaxed), 1);
+    assert_eq!(f.rejected.load(Ordering::Relaxed), 1);
+    assert_eq!(f.controller_lost.load(Ordering::Relaxed), 1);
+    assert_eq!(f.restarts.load(Ordering::Relaxed), 1);
+    assert_eq!(f.fallbacks_to_mon.load(Ordering::Relaxed), 1);
+    assert!(
+        telemetry.reply_latency().count > 0,
+        "latency was handed over"
+    );
+    let mut lost = 0;
+    let mut restarted = 0;
+    while let Ok(s) = rx.pop() {
+        lost += usize::from(s.flags & flags::CONTROLLER_LOST != 0);
+        restarted += usize::from(s.flags & flags::CONTROLLER_RESTARTED != 0);
+    }
+    assert_eq!((lost, restarted), (1, 1));
+}

@@ -1,0 +1,104 @@
+//! `contactd run` as a process: flags override the config, FRI is answered without a model,
+//! and SIGTERM finishes the recording cleanly (renamed from `.partial`, readable, complete).
+
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use contactd_fri::wire::{CMD_LEN, CmdRepr, MSR_LEN, MsrRepr};
+
+fn free_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn run_answers_fri_and_sigterm_finishes_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("run.mcap");
+    let cfg = dir.path().join("contactd.toml");
+    // The file says one port, the flag another: the flag wins.
+    std::fs::write(
+        &cfg,
+        "[fri]\nlisten = \"127.0.0.1:9\"\n[telemetry]\nstatus_interval_s = 0\n",
+    )
+    .unwrap();
+    let fri = free_port();
+    let publish = free_port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_contactd"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args(["--fri-listen", &format!("127.0.0.1:{fri}")])
+        .args(["--publish-listen", &format!("127.0.0.1:{publish}")])
+        .arg("--record")
+        .arg(&rec)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+
+    let krc = UdpSocket::bind("127.0.0.1:0").unwrap();
+    krc.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut buf = [0u8; MSR_LEN];
+    let mut reply = [0u8; 1024];
+    // The daemon needs a moment to bind; retry the first measurement until it answers.
+    let start = Instant::now();
+    let mut answered = 0u16;
+    let mut seq = 0u16;
+    while answered < 50 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no answers from contactd run"
+        );
+        let m = MsrRepr {
+            send_seq: seq,
+            ..MsrRepr::default()
+        };
+        m.emit(&mut buf);
+        krc.send_to(&buf, ("127.0.0.1", fri)).unwrap();
+        if let Ok((n, _)) = krc.recv_from(&mut reply) {
+            assert_eq!(n, CMD_LEN);
+            assert_eq!(CmdRepr::parse(&reply[..n]).unwrap().refl_seq, seq);
+            answered += 1;
+            seq += 1;
+        } else if answered > 0 {
+            panic!("measurement {seq} was not answered");
+        }
+    }
+    // Let the recorder catch up, then ask the daemon to stop.
+    std::thread::sleep(Duration::from_millis(200));
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let exit = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "contactd run did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        exit.success(),
+        "exit {exit:?}\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("answer rate 1.0000"), "{stdout}");
+
+    assert!(rec.exists(), "recording renamed from .partial");
+    let (run, report) = contactd_recording::mcap::read_mcap(&rec).unwrap();
+    assert!(!report.truncated);
+    assert_eq!(run.len(), usize::from(answered));
+    assert!(report.attachments.iter().any(|a| a.name == "contactd.toml"));
+}

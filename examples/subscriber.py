@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Minimal contactd subscriber, Python 3 standard library only.
+
+Speaks version 1 of the subscriber protocol (docs/subscriber-protocol.md):
+
+  1. SUBSCRIBE (binary encoding), zero-padded to 512 bytes so the daemon's ACK always fits;
+  2. the ACK carries the lease id, the lease length and the phase names;
+  3. RENEW with that lease id confirms the lease (samples start only after this), and is
+     repeated every lease/3 to keep it;
+  4. each 256-byte SAMPLE is decoded with `struct` and one line is printed per sample;
+  5. UNSUBSCRIBE on exit (Ctrl-C, --count or --duration reached).
+
+Usage:
+  python3 examples/subscriber.py [--daemon 127.0.0.1:49950] [--decimate N]
+                                 [--count N] [--duration SECONDS]
+
+Output, one line per sample, then a summary line:
+  seq=1234 fri_seq=1234 state=MON quality=PERFECT decision=contact filtered=contact margin=3.210 truth=2 flags=0x0
+  summary received=200 lease_id=0x... phases=approach,contact,...
+"""
+
+import argparse
+import os
+import socket
+import struct
+import sys
+import time
+
+MAGIC = b"CDSP"
+VERSION = 1
+SUBSCRIBE, RENEW, UNSUBSCRIBE = 0x01, 0x02, 0x03
+SAMPLE, ACK, NAK = 0x10, 0x81, 0x82
+SUBSCRIBE_MIN_LEN, CONTROL_MIN_LEN, SAMPLE_LEN = 512, 32, 256
+NO_DECISION = 0xFF
+STATES = {0: "OFF", 1: "MON", 2: "CMD"}
+QUALITIES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
+NAK_REASONS = {1: "not_allowed", 2: "full", 3: "unknown_lease", 4: "bad_value",
+               5: "too_short", 6: "reply_too_large", 7: "unsupported_version", 8: "unknown_kind"}
+
+# SAMPLE layout after the 8-byte prefix (little-endian):
+# seq u64, recv_realtime_ns u64, fri_timestamp f32, fri_seq u16, state u8, quality u8,
+# flags u32, truth_phase i32, n_phases u8, decision u8, decision_filtered u8, valid u8,
+# missing_before u32, margin f64, margin_filtered f64, then 3 x 8 f64 (log-likelihood,
+# posterior, filtered posterior).
+SAMPLE_FMT = "<QQfHBBIiBBBBIdd8d8d8d"
+assert struct.calcsize(SAMPLE_FMT) == SAMPLE_LEN - 8
+
+
+def header(kind, request_id):
+    return MAGIC + bytes([VERSION, kind, 0, 0]) + struct.pack("<I", request_id)
+
+
+def subscribe_msg(request_id, decimation):
+    body = header(SUBSCRIBE, request_id) + struct.pack("<BBHI", 0, 0, decimation, 0)
+    return body.ljust(SUBSCRIBE_MIN_LEN, b"\0")
+
+
+def lease_msg(kind, request_id, lease_id):
+    return (header(kind, request_id) + struct.pack("<Q", lease_id)).ljust(CONTROL_MIN_LEN, b"\0")
+
+
+def parse_ack(d):
+    lease_id, lease_ms, decimation, encoding, n = struct.unpack_from("<QIHBB", d, 12)
+    names, at = [], 28
+    for _ in range(n):
+        ln = d[at]
+        names.append(d[at + 1:at + 1 + ln].decode("utf-8"))
+        at += 1 + ln
+    return lease_id, lease_ms, decimation, names
+
+
+def exchange(sock, msg, request_id, attempts=5, timeout=0.3):
+    """Sends msg until an ACK/NAK with our request id arrives; returns (kind, datagram)."""
+    for _ in range(attempts):
+        sock.send(msg)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            sock.settimeout(max(deadline - time.monotonic(), 0.001))
+            try:
+                d = sock.recv(65536)
+            except socket.timeout:
+                break
+            if len(d) >= 12 and d[:4] == MAGIC and struct.unpack_from("<I", d, 8)[0] == request_id:
+                if d[5] in (ACK, NAK):
+                    return d[5], d
+    raise SystemExit("no answer from the daemon")
+
+
+def refused(d):
+    reason, detail = d[12], struct.unpack_from("<I", d, 16)[0]
+    return "refused: %s (detail %d)" % (NAK_REASONS.get(reason, reason), detail)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--daemon", default="127.0.0.1:49950")
+    ap.add_argument("--decimate", type=int, default=1)
+    ap.add_argument("--count", type=int, default=0, help="stop after N samples (0 = never)")
+    ap.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0 = never)")
+    args = ap.parse_args()
+    host, port = args.daemon.rsplit(":", 1)
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+    sock.connect((host.strip("[]"), int(port)))
+
+    rid = int.from_bytes(os.urandom(4), "little")
+    kind, d = exchange(sock, subscribe_msg(rid, args.decimate), rid)
+    if kind == NAK:
+        raise SystemExit("SUBSCRIBE " + refused(d))
+    lease_id, lease_ms, _, phases = parse_ack(d)
+    rid += 1
+    kind, d = exchange(sock, lease_msg(RENEW, rid, lease_id), rid)  # confirm
+    if kind == NAK:
+        raise SystemExit("RENEW " + refused(d))
+
+    def name(i):
+        return "none" if i == NO_DECISION or i >= len(phases) else phases[i]
+
+    received, start = 0, time.monotonic()
+    next_renew = start + lease_ms / 3000.0
+    try:
+        while True:
+            now = time.monotonic()
+            if args.duration and now - start >= args.duration:
+                break
+            if now >= next_renew:
+                rid += 1
+                sock.send(lease_msg(RENEW, rid, lease_id))
+                next_renew = now + lease_ms / 3000.0
+            sock.settimeout(max(min(next_renew - now, 0.2), 0.001))
+            try:
+                d = sock.recv(65536)
+            except socket.timeout:
+                continue
+            except ConnectionRefusedError:
+                raise SystemExit("daemon went away")
+            if len(d) < 8 or d[:4] != MAGIC or d[4] != VERSION:
+                continue
+            if d[5] == NAK and d[12] == 3:  # unknown_lease: lease lost, stop
+                raise SystemExit("lease lost")
+            if d[5] != SAMPLE or len(d) != SAMPLE_LEN:
+                continue  # renewal ACKs
+            f = struct.unpack_from(SAMPLE_FMT, d, 8)
+            seq, _, _, fri_seq, state, quality, flags, truth, _, dec, dec_f, _, _, margin = f[:14]
+            print("seq=%d fri_seq=%d state=%s quality=%s decision=%s filtered=%s margin=%.3f truth=%d flags=%#x"
+                  % (seq, fri_seq, STATES.get(state, "UNKNOWN"), QUALITIES.get(quality, "UNKNOWN"),
+                     name(dec), name(dec_f), margin, truth, flags))
+            received += 1
+            if args.count and received >= args.count:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rid += 1
+        try:
+            sock.send(lease_msg(UNSUBSCRIBE, rid, lease_id))
+        except OSError:
+            pass
+    print("summary received=%d lease_id=%#x phases=%s" % (received, lease_id, ",".join(phases)))
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

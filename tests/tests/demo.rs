@@ -1,0 +1,63 @@
+//! `contactd demo` end to end, in process: a short held-out run replayed 10× faster with a
+//! model, recorded; the demo must finish cleanly and leave a complete recording.
+
+use contactd::cli::demo::{Args, run, run_demo};
+use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_WRENCH, read_mcap};
+use contactd_tests::*;
+
+#[test]
+fn demo_replays_classifies_records_and_summarises() {
+    let (_, model) = test_model();
+    let dir = tempfile::tempdir().unwrap();
+    let run_path = dir.path().join("short.mcap");
+    let short = first_samples(&bundled_run("shore30", 5), 600);
+    contactd_recording::save_run(&short, &run_path).unwrap();
+    let rec = dir.path().join("demo.mcap");
+    let out = run_demo(Args {
+        material: "shore30".into(),
+        run: Some(run_path),
+        model: Some(model.clone()),
+        rate: 10.0,
+        record: rec.clone(),
+        quiet: true,
+    })
+    .expect("demo");
+    // Timing is judged in krc_judgement.rs; on a busy machine the emulator may skip ticks or
+    // the kernel drop a datagram, so the counts are checked against what the daemon accepted.
+    assert!(out.sent > 0 && out.accepted > 0 && out.accepted <= out.sent);
+    assert_eq!(
+        out.received,
+        out.accepted + 1,
+        "every measurement plus the final lost marker"
+    );
+    assert!(out.csr.0.is_finite() && out.csr.1.is_finite());
+    let (path, recorded) = out.recording.expect("recording");
+    assert_eq!(path, rec);
+    assert_eq!(recorded, out.accepted);
+    let (back, report) = read_mcap(&rec).unwrap();
+    assert!(!report.truncated);
+    assert_eq!(back.len() as u64, out.accepted);
+    assert_eq!(report.messages_by_topic[TOPIC_WRENCH], out.accepted);
+    assert_eq!(report.messages_by_topic[TOPIC_DECISION], out.accepted);
+}
+
+#[test]
+fn demo_refuses_a_bad_rate_and_a_missing_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = |rate: f64, run: Option<std::path::PathBuf>| Args {
+        material: "shore30".into(),
+        run,
+        model: Some(dir.path().join("m.json")),
+        rate,
+        record: dir.path().join("x.mcap"),
+        quiet: true,
+    };
+    let e = run(args(0.0, None)).unwrap_err().to_string();
+    assert!(e.contains("--rate"), "{e}");
+    let e = format!(
+        "{:#}",
+        run(args(1.0, Some(dir.path().join("none.mcap")))).unwrap_err()
+    );
+    assert!(e.contains("none.mcap"), "{e}");
+    assert!(!dir.path().join("x.mcap").exists());
+}

@@ -1,0 +1,47 @@
+//! The controller's judgement of the daemon over 127.0.0.1: the emulator plays the default KRL
+//! program (friOpen → WAIT FOR PERFECT → friStart → CMD → replay → friStop → friClose) and
+//! rates every reply as a KRC does. Alone in its binary so no other test competes for the CPU.
+
+use contactd::daemon::sample::flags;
+use contactd_emulator::QualityLevel;
+use contactd_tests::*;
+
+#[test]
+fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_reported() {
+    let (_, model_path) = test_model();
+    let run = first_samples(&bundled_run("shore30", 5), 600);
+    // 2× real time: a datagram every 5 ms of wall time.
+    let s = run_session(
+        loopback_config(Some(model_path), None),
+        emulator_config(10, 2.0),
+        run,
+    );
+    let r = &s.report;
+    assert_eq!(r.answered, r.sent, "{}", r.summary());
+    assert_eq!(r.answered_in_time, r.sent, "{}", r.summary());
+    assert_eq!(r.violations.total(), 0, "{:?}", r.violations);
+    assert!(r.entered_cmd(), "friStart needs PERFECT: {}", r.summary());
+    assert_eq!(
+        r.quality.final_level,
+        Some(QualityLevel::Perfect),
+        "{}",
+        r.summary()
+    );
+    assert!(r.script.completed, "{}", r.summary());
+
+    let snap = &s.summary.snapshot;
+    assert_eq!(snap["fri"]["quality"], "PERFECT");
+    assert_eq!(snap["fri"]["replied"], r.sent);
+    // friStop is a CMD→MON change on the wire: reported once, as a flag and a counter.
+    assert_eq!(snap["fallbacks_to_mon"], 1);
+    let flagged: Vec<_> = s
+        .samples
+        .iter()
+        .filter(|x| x.flags & flags::FALLBACK_TO_MON != 0)
+        .collect();
+    assert_eq!(flagged.len(), 1);
+    assert_eq!(
+        flagged[0].state,
+        contactd::publish::protocol::WireState::Mon
+    );
+}
