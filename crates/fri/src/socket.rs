@@ -98,7 +98,10 @@ impl FriSocket {
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, SocketAddr)>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                if self.allow.is_empty() || self.allow.contains(&from.ip()) {
+                // Canonical forms on both sides: a dual-stack socket (`[::]`) reports an IPv4
+                // controller as ::ffff:a.b.c.d, which must match an IPv4 allow-list entry.
+                let ip = from.ip().to_canonical();
+                if self.allow.is_empty() || self.allow.iter().any(|a| a.to_canonical() == ip) {
                     Ok(Some((n, from)))
                 } else {
                     self.foreign_dropped.fetch_add(1, Ordering::Relaxed);

@@ -103,6 +103,35 @@ fn allow_list_drops_and_counts_foreign_datagrams() {
     assert_eq!(fri.foreign_dropped(), 0);
 }
 
+/// r-dual-stack-allow: on a `[::]` socket an IPv4 controller arrives as ::ffff:127.0.0.1 and was
+/// dropped as foreign although 127.0.0.1 was on the allow-list (found by issue 8's hostile-peer
+/// tests, `tests/tests/reliability_hostile.rs`).
+#[test]
+fn allow_list_matches_ipv4_mapped_sources_on_a_dual_stack_socket() {
+    let fri = FriSocket::bind(
+        "[::]:0".parse().unwrap(),
+        &SocketOptions {
+            allow: vec![LOCAL],
+            ..opts()
+        },
+    )
+    .expect("bind [::]");
+    let port = fri.local_addr().unwrap().port();
+    let mut buf = [0u8; MSR_LEN];
+    MsrRepr::default().emit(&mut buf);
+    let mut rx = [0u8; RECV_BUF_LEN];
+    controller().send_to(&buf, (LOCAL, port)).unwrap();
+    let (n, from) = fri
+        .recv(&mut rx)
+        .unwrap()
+        .expect("the allowed controller is received");
+    assert_eq!((n, from.ip().to_canonical()), (MSR_LEN, LOCAL));
+    let other = UdpSocket::bind((Ipv4Addr::new(127, 0, 0, 2), 0)).unwrap();
+    other.send_to(&buf, (LOCAL, port)).unwrap();
+    assert!(fri.recv(&mut rx).unwrap().is_none());
+    assert_eq!(fri.foreign_dropped(), 1);
+}
+
 #[test]
 fn oversized_datagram_is_seen_as_oversized() {
     let fri = bind(&opts());
