@@ -221,6 +221,11 @@ fn subscribe_and_receive_both_encodings() {
     let v: serde_json::Value = serde_json::from_slice(json.last_datagram()).unwrap();
     assert_eq!(v["type"], "sample");
     assert!(PHASES.contains(&v["decision_name"].as_str().unwrap()));
+    // The publisher adds a drain's sends to its counters after the datagrams are out, so a
+    // fast subscriber can be ahead of the figures for a moment.
+    wait_until("the sends to be counted", || {
+        rig.publisher.stats().sent_datagrams >= 40
+    });
     let st = rig.publisher.stats();
     assert_eq!(st.subscribers, 2);
     assert!(st.sent_datagrams >= 40);

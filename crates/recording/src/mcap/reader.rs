@@ -145,8 +145,11 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
             detail: "the file does not start with the MCAP magic bytes".into(),
         });
     }
+    // A damaged chunk header can claim any uncompressed size, and the mcap crate allocates
+    // that much before it decompresses: read only up to the first implausible chunk.
+    let (usable, damaged) = plausible_prefix(bytes);
     let reader = ::mcap::read::LinearReader::new_with_options(
-        bytes,
+        &bytes[..usable],
         [::mcap::read::Options::IgnoreEndMagic].into(),
     )
     .map_err(|e| RecordingError::NotMcap {
@@ -213,6 +216,12 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
             Record::Footer(_) => footer = true,
             other => apply(&mut dec, &mut report, other)?,
         }
+    }
+    if let Some(why) = damaged
+        && !footer
+    {
+        report.truncated = true;
+        report.stop_reason = Some(why);
     }
     if !footer && !report.truncated {
         report.truncated = true;
@@ -346,4 +355,47 @@ fn build_run(
     };
     run.validate()?;
     Ok(run)
+}
+
+/// Largest uncompressed chunk we accept; our writer closes chunks at 128 KiB.
+const MAX_CHUNK_UNCOMPRESSED: u64 = 256 << 20;
+
+/// The length of the prefix of `bytes` whose top-level chunks all claim a plausible
+/// uncompressed size, and why it stops early (if it does). Record framing: opcode (1 byte),
+/// content length (u64 LE), content; a chunk's content starts with start time, end time and
+/// uncompressed size (three u64 LE).
+fn plausible_prefix(bytes: &[u8]) -> (usize, Option<String>) {
+    const CHUNK_OPCODE: u8 = 0x06;
+    let mut pos = ::mcap::MAGIC.len();
+    loop {
+        let Some(header) = bytes.get(pos..pos + 9) else {
+            return (bytes.len(), None);
+        };
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&header[1..9]);
+        let len = u64::from_le_bytes(len);
+        if header[0] == CHUNK_OPCODE
+            && let Some(field) = bytes.get(pos + 9 + 16..pos + 9 + 24)
+        {
+            let mut size = [0u8; 8];
+            size.copy_from_slice(field);
+            let size = u64::from_le_bytes(size);
+            if size > MAX_CHUNK_UNCOMPRESSED {
+                return (
+                    pos,
+                    Some(format!(
+                        "damaged chunk at byte {pos}: claims {size} uncompressed bytes \
+                         (more than {MAX_CHUNK_UNCOMPRESSED})"
+                    )),
+                );
+            }
+        }
+        match usize::try_from(len)
+            .ok()
+            .and_then(|l| pos.checked_add(9)?.checked_add(l))
+        {
+            Some(next) if next <= bytes.len() => pos = next,
+            _ => return (bytes.len(), None),
+        }
+    }
 }

@@ -1,0 +1,253 @@
+//! Hostile FRI peers (issue 8, item 5), against the real daemon over loopback: datagrams from
+//! addresses outside `fri.allow` are dropped unanswered and counted, cannot disturb the real
+//! controller's session, and junk of every size is rejected by reason and never answered.
+//! While the subscriber port is flooded, the FRI loop still answers every measurement.
+//!
+//! The publisher's own hostile-peer tests (subscribe flood from many ports with bounded memory
+//! and the subscriber limit, malformed datagrams counted and ignored, no reply to an unaccepted
+//! source larger than its request) are in `crates/contactd/tests/publish_udp.rs`; the fuzz target
+//! `subscriber_protocol` checks the amplification rule on arbitrary request sequences.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::time::Duration;
+
+use contactd::daemon::{Daemon, DaemonHandle};
+use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
+use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr, RejectReason};
+use contactd_tests::{bundled_run, first_samples, loopback_config};
+
+fn msr(seq: u16) -> [u8; MSR_LEN] {
+    let m = MsrRepr {
+        send_seq: seq,
+        state: FriState::Mon,
+        desired_msr_sample_time: 0.01,
+        timestamp: f32::from(seq) * 0.01,
+        ..MsrRepr::default()
+    };
+    let mut buf = [0u8; MSR_LEN];
+    m.emit(&mut buf);
+    buf
+}
+
+fn peer(ip: &str, daemon: SocketAddr) -> UdpSocket {
+    let s = UdpSocket::bind((ip, 0)).expect("bind a peer (all of 127/8 is local on Linux)");
+    s.connect(daemon).expect("connect");
+    s.set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    s
+}
+
+/// The reply to `seq`, or `None` if nothing came within 200 ms.
+fn exchange(s: &UdpSocket, datagram: &[u8]) -> Option<CmdRepr> {
+    s.send(datagram).expect("send");
+    let mut rx = [0u8; 2048];
+    match s.recv(&mut rx) {
+        Ok(n) => {
+            assert_eq!(n, CMD_LEN);
+            Some(CmdRepr::parse(&rx[..n]).expect("a valid command"))
+        }
+        Err(_) => None,
+    }
+}
+
+fn daemon_allowing_localhost() -> DaemonHandle {
+    let mut cfg = loopback_config(None, None);
+    cfg.fri.allow = vec!["127.0.0.1".parse().expect("ip")];
+    Daemon::start(cfg).expect("daemon")
+}
+
+fn reason(h: &DaemonHandle, r: RejectReason) -> u64 {
+    h.telemetry()
+        .rejected_by_reason()
+        .into_iter()
+        .find(|(n, _)| *n == r.as_str())
+        .map_or(0, |(_, v)| v)
+}
+
+#[test]
+fn fri_datagrams_from_outside_the_allow_list_are_dropped_and_counted() {
+    let h = daemon_allowing_localhost();
+    let krc = peer("127.0.0.1", h.fri_addr());
+    let intruder = peer("127.0.0.2", h.fri_addr());
+    // The real controller and an intruder interleaved; the intruder sends valid measurements
+    // with counters far ahead, trying to make the session jump or restart.
+    for k in 0..40u16 {
+        let reply = exchange(&krc, &msr(100 + k)).expect("the controller is answered");
+        assert_eq!(reply.refl_seq, 100 + k);
+        assert!(
+            exchange(&intruder, &msr(30_000 + k)).is_none(),
+            "intruder answered"
+        );
+    }
+    let f = &h.telemetry().fri;
+    assert_eq!(f.foreign.load(Relaxed), 40);
+    assert_eq!(f.accepted.load(Relaxed), 40);
+    assert_eq!(f.replied.load(Relaxed), 40);
+    assert_eq!(
+        f.gaps.load(Relaxed),
+        0,
+        "the intruder disturbed the sequence"
+    );
+    assert_eq!(f.restarts.load(Relaxed), 0);
+    assert_eq!(f.datagrams.load(Relaxed), 80);
+    assert!(h.shutdown().failure.is_none());
+}
+
+#[test]
+fn junk_of_every_size_is_rejected_by_reason_and_never_answered() {
+    let h = daemon_allowing_localhost();
+    let s = peer("127.0.0.1", h.fri_addr());
+    let good = msr(5);
+    let mut junk: Vec<(Vec<u8>, RejectReason)> = vec![
+        (Vec::new(), RejectReason::TooShort),
+        (vec![0x06], RejectReason::TooShort),
+        (good[..8].to_vec(), RejectReason::TooShort),
+        (good[..MSR_LEN - 1].to_vec(), RejectReason::TooShort),
+        ([&good[..], &[0]].concat(), RejectReason::Oversized),
+        (vec![0xAA; 1500], RejectReason::Oversized),
+        (vec![0x55; 60_000], RejectReason::Oversized),
+    ];
+    // A command datagram (the daemon's own kind) reflected back at it.
+    let mut cmd = [0u8; CMD_LEN];
+    CmdRepr::default().emit(&mut cmd);
+    junk.push((cmd.to_vec(), RejectReason::TooShort));
+    // Right length, wrong id / size / state / quality / a NaN wrench.
+    let mut id = good;
+    id[6..8].copy_from_slice(&0x1005u16.to_le_bytes());
+    junk.push((id.to_vec(), RejectReason::DatagramId));
+    let mut size = good;
+    size[4..6].copy_from_slice(&915u16.to_le_bytes());
+    junk.push((size.to_vec(), RejectReason::PacketSize));
+    let mut state = good;
+    state[144..146].copy_from_slice(&7u16.to_le_bytes());
+    junk.push((state.to_vec(), RejectReason::State));
+    let mut quality = good;
+    quality[146..148].copy_from_slice(&9u16.to_le_bytes());
+    junk.push((quality.to_vec(), RejectReason::Quality));
+    let mut nan = good;
+    nan[500..504].copy_from_slice(&f32::NAN.to_le_bytes());
+    junk.push((nan.to_vec(), RejectReason::NonFinite));
+
+    for (d, _) in &junk {
+        assert!(
+            exchange(&s, d).is_none(),
+            "a {} B junk datagram was answered",
+            d.len()
+        );
+    }
+    for r in RejectReason::ALL {
+        let want = junk.iter().filter(|(_, k)| *k == r).count() as u64;
+        assert_eq!(reason(&h, r), want, "{r}");
+    }
+    let f = &h.telemetry().fri;
+    assert_eq!(f.rejected.load(Relaxed), junk.len() as u64);
+    assert_eq!(f.accepted.load(Relaxed), 0);
+    // Still alive and well: the next real measurement is answered.
+    assert_eq!(exchange(&s, &good).expect("answered").refl_seq, 5);
+    assert!(h.shutdown().failure.is_none());
+}
+
+#[test]
+fn allow_list_holds_for_ipv4_controllers_on_a_dual_stack_socket() {
+    // `fri.listen = "[::]:49938"` receives IPv4 datagrams as IPv4-mapped IPv6 sources
+    // (::ffff:127.0.0.1); the allow-list must still recognise 127.0.0.1 and still refuse others.
+    let mut cfg = loopback_config(None, None);
+    cfg.fri.listen = "[::]:0".parse().expect("addr");
+    cfg.fri.allow = vec!["127.0.0.1".parse().expect("ip")];
+    let h = Daemon::start(cfg).expect("daemon");
+    let to = SocketAddr::from(([127, 0, 0, 1], h.fri_addr().port()));
+    let krc = peer("127.0.0.1", to);
+    let intruder = peer("127.0.0.2", to);
+    assert!(exchange(&intruder, &msr(1)).is_none(), "intruder answered");
+    let reply = exchange(&krc, &msr(2));
+    let f = &h.telemetry().fri;
+    assert_eq!(
+        reply.map(|r| r.refl_seq),
+        Some(2),
+        "the allowed controller was dropped (foreign = {})",
+        f.foreign.load(Relaxed)
+    );
+    assert_eq!(f.foreign.load(Relaxed), 1);
+    assert!(h.shutdown().failure.is_none());
+}
+
+#[test]
+fn subscriber_port_flood_does_not_disturb_the_fri_loop() {
+    let h = daemon_allowing_localhost();
+    let publish = h.publish_addr().expect("publisher");
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent_bytes = Arc::new(AtomicU64::new(0));
+    let recv_bytes = Arc::new(AtomicU64::new(0));
+    // Two flooders: junk of every size and SUBSCRIBE-sized requests from many ports; every
+    // answer they get is checked against the amplification rule.
+    let flooders: Vec<_> = (0..2u8)
+        .map(|id| {
+            let (stop, sent_bytes, recv_bytes) =
+                (stop.clone(), sent_bytes.clone(), recv_bytes.clone());
+            std::thread::spawn(move || {
+                let mut k = 0usize;
+                while !stop.load(Relaxed) {
+                    let s = UdpSocket::bind("127.0.0.1:0").expect("bind");
+                    s.set_read_timeout(Some(Duration::from_millis(1)))
+                        .expect("t");
+                    let len = [1, 11, 12, 19, 20, 31, 32, 511, 512, 1400][k % 10];
+                    let mut d = vec![0u8; len];
+                    d[..len.min(8)].copy_from_slice(&b"CDSP\x01\x01\0\0"[..len.min(8)]);
+                    if id == 1 && len > 8 {
+                        d[5] = (k % 6) as u8; // kinds 0..=5: unknown, subscribe, renew, ...
+                    }
+                    s.send_to(&d, publish).expect("send");
+                    sent_bytes.fetch_add(len as u64, Relaxed);
+                    let mut rx = [0u8; 2048];
+                    if let Ok(n) = s.recv(&mut rx) {
+                        assert!(n <= len, "a {n} B answer to a {len} B request");
+                        recv_bytes.fetch_add(n as u64, Relaxed);
+                    }
+                    k += 1;
+                }
+                k
+            })
+        })
+        .collect();
+    let cfg = EmulatorConfig {
+        period_ms: 1,
+        script: vec![
+            ScriptStep::FriOpen { seq: None },
+            ScriptStep::Wait { seconds: 1.0 },
+            ScriptStep::FriClose,
+        ],
+        ..EmulatorConfig::default()
+    };
+    let report = Emulator::new(cfg, first_samples(&bundled_run("shore30", 0), 200))
+        .expect("emulator")
+        .run_blocking(h.fri_addr(), Duration::from_secs(20))
+        .expect("emulator run");
+    stop.store(true, Relaxed);
+    let requests: usize = flooders
+        .into_iter()
+        .map(|t| t.join().expect("flooder"))
+        .sum();
+    eprintln!(
+        "flood: {requests} requests, {} B sent, {} B answered; FRI: {}",
+        sent_bytes.load(Relaxed),
+        recv_bytes.load(Relaxed),
+        report.summary()
+    );
+    assert!(requests > 100, "the flood did not run");
+    assert!(recv_bytes.load(Relaxed) <= sent_bytes.load(Relaxed));
+    assert_eq!(
+        report.answered, report.sent,
+        "FRI measurements unanswered during the flood"
+    );
+    // Late replies are timing (this test shares 2 cores with the flood); every other kind of
+    // violation would be a wrong answer.
+    let v = &report.violations;
+    assert_eq!(v.total() - v.late_reply, 0, "{v:?}");
+    let summary = h.shutdown();
+    assert!(summary.failure.is_none());
+    let p = summary.publish.expect("publisher stats");
+    eprintln!("publisher after the flood: {p:?}");
+}
