@@ -168,3 +168,35 @@ pub fn run_session(cfg: Config, emu: EmulatorConfig, run: Run) -> Session {
 pub fn replay_index(s: &SampleRepr, first_seq: u16) -> usize {
     usize::from(s.fri_seq.wrapping_sub(first_seq))
 }
+
+/// The `contactd` binary next to this test's own (`target/<profile>/contactd`), built with cargo
+/// if this test binary was built without it (`cargo test -p contactd-tests` alone).
+pub fn contactd_binary() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf();
+    let bin = profile_dir.join(format!("contactd{}", std::env::consts::EXE_SUFFIX));
+    // Missing, or possibly stale (older than this test, which links the current library):
+    // let cargo decide (a no-op when it is fresh).
+    let stale = |b: &Path| -> bool {
+        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        m(b).is_none_or(|t| m(&exe).is_some_and(|e| t < e))
+    };
+    if stale(&bin) {
+        let target_dir = profile_dir.parent().expect("target dir");
+        let mut cmd =
+            std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+        cmd.args(["build", "-p", "contactd", "--bin", "contactd"])
+            .current_dir(workspace_root())
+            .env("CARGO_TARGET_DIR", target_dir);
+        if profile_dir.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("running cargo build");
+        assert!(status.success(), "cargo build -p contactd failed");
+    }
+    bin
+}

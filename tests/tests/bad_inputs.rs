@@ -14,7 +14,7 @@ use contactd_recording::csv::to_csv_string;
 use contactd_recording::mcap::{
     SessionWriter, TOPIC_WRENCH, WriterOptions, partial_path, write_mcap,
 };
-use contactd_tests::{bundled_run, first_samples, test_model, workspace_root};
+use contactd_tests::{bundled_run, contactd_binary, first_samples, test_model, workspace_root};
 
 /// Runs `contactd <args>` in-process; the error as `main` prints it (`{err:#}`).
 fn contactd(args: &[&str]) -> Result<(), String> {
@@ -385,37 +385,6 @@ fn mcap_with_a_damaged_message_names_topic_and_index() {
 }
 
 // --- the real binary -----------------------------------------------------------------------
-
-/// The `contactd` binary next to this test's own (`target/<profile>/contactd`), built with cargo
-/// if this test binary was built without it (`cargo test -p contactd-tests` alone).
-fn contactd_binary() -> PathBuf {
-    let exe = std::env::current_exe().expect("current exe");
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf();
-    let bin = profile_dir.join(format!("contactd{}", std::env::consts::EXE_SUFFIX));
-    // Missing, or possibly stale (older than this test, which links the current library):
-    // let cargo decide (a no-op when it is fresh).
-    let stale = |b: &Path| -> bool {
-        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        m(b).is_none_or(|t| m(&exe).is_some_and(|e| t < e))
-    };
-    if stale(&bin) {
-        let target_dir = profile_dir.parent().expect("target dir");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "-p", "contactd", "--bin", "contactd"])
-            .current_dir(workspace_root())
-            .env("CARGO_TARGET_DIR", target_dir);
-        if profile_dir.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("running cargo build");
-        assert!(status.success(), "cargo build -p contactd failed");
-    }
-    bin
-}
 
 #[test]
 fn binary_exits_non_zero_on_a_bad_config_and_writes_nothing() {

@@ -14,39 +14,7 @@ use std::time::{Duration, Instant};
 
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_recording::mcap::{partial_path, read_mcap, write_mcap};
-use contactd_tests::{bundled_run, first_samples, test_model, workspace_root};
-
-/// The `contactd` binary next to this test's own, built first if missing (see bad_inputs.rs).
-fn contactd_binary() -> PathBuf {
-    let exe = std::env::current_exe().expect("current exe");
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf();
-    let bin = profile_dir.join(format!("contactd{}", std::env::consts::EXE_SUFFIX));
-    // Missing, or possibly stale (older than this test, which links the current library):
-    // let cargo decide (a no-op when it is fresh).
-    let stale = |b: &Path| -> bool {
-        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        m(b).is_none_or(|t| m(&exe).is_some_and(|e| t < e))
-    };
-    if stale(&bin) {
-        let target_dir = profile_dir.parent().expect("target dir");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "-p", "contactd", "--bin", "contactd"])
-            .current_dir(workspace_root())
-            .env("CARGO_TARGET_DIR", target_dir);
-        if profile_dir.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
-        assert!(
-            cmd.status().expect("cargo build").success(),
-            "building contactd"
-        );
-    }
-    bin
-}
+use contactd_tests::{bundled_run, contactd_binary, first_samples, test_model};
 
 /// A free UDP port on 127.0.0.1 (bound and released; the daemon binds it right after).
 fn free_port() -> u16 {
