@@ -3,7 +3,8 @@
 //!
 //! * SIGKILL while recording: the recording (still `<out>.partial`) is recovered by `read_mcap`
 //!   as truncated, with at most the last second missing; a good file already at `<out>` is
-//!   untouched (outputs are written to a temporary name and renamed only when complete).
+//!   untouched (outputs are written to a temporary name and renamed only when complete); a
+//!   second recorder of the same output, live or after the kill, is refused and changes nothing.
 //! * SIGTERM: the daemon finishes the recording cleanly (complete file, every measurement in
 //!   it) and exits 0.
 
@@ -70,6 +71,46 @@ fn start_daemon(dir: &Path) -> Daemon {
     }
 }
 
+/// Runs a second `contactd run` recording to `record` (own ports) to completion and returns its
+/// exit status and stderr: it must refuse at once, so a timeout is a failure.
+fn second_recorder(dir: &Path, record: &Path) -> (std::process::ExitStatus, String) {
+    let cfg = dir.join("second.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[fri]\nlisten = \"127.0.0.1:{}\"\n[publish]\nlisten = \"127.0.0.1:{}\"\n",
+            free_port(),
+            free_port()
+        ),
+    )
+    .expect("config");
+    let mut child = Command::new(contactd_binary())
+        .arg("run")
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--record")
+        .arg(record)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning the second contactd");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("a second recorder of the same file kept running");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().expect("stderr"), &mut err)
+        .expect("stderr");
+    (status, err)
+}
+
 fn emulator(seconds: f64) -> Emulator {
     let cfg = EmulatorConfig {
         period_ms: 1,
@@ -96,7 +137,13 @@ fn sigkill_while_recording_loses_at_most_the_last_second() {
     let em = emulator(60.0)
         .spawn(d.fri, Duration::from_secs(90))
         .expect("emulator");
-    std::thread::sleep(Duration::from_millis(2500));
+    std::thread::sleep(Duration::from_millis(1000));
+    // A second recorder of the same output is refused and leaves the live recording alone
+    // (reliability finding 2: the two used to share `<out>.partial`).
+    let (status, err) = second_recorder(dir.path(), &out);
+    assert!(!status.success(), "second recorder: {status:?}");
+    assert!(err.contains("another process is writing"), "{err}");
+    std::thread::sleep(Duration::from_millis(1500));
     em.stop();
     d.child.kill().expect("SIGKILL");
     let status = d.child.wait().expect("wait");
@@ -121,6 +168,13 @@ fn sigkill_while_recording_loses_at_most_the_last_second() {
     assert!(recovered <= sent);
     assert!(lost_s <= 1.0, "lost {lost_s} s of recording");
     assert!(run.t.windows(2).all(|w| w[1] > w[0]));
+
+    // Restarting on the same output does not destroy what the killed session left.
+    let leftover = std::fs::read(&partial).expect("leftover");
+    let (status, err) = second_recorder(dir.path(), &out);
+    assert!(!status.success(), "restart over a leftover: {status:?}");
+    assert!(err.contains("interrupted recording"), "{err}");
+    assert_eq!(std::fs::read(&partial).expect("leftover"), leftover);
 }
 
 #[test]

@@ -104,6 +104,25 @@ pub enum RecordingError {
         /// What is wrong.
         problem: String,
     },
+    /// `<path>.partial` already exists: another process is writing the same output (`live`),
+    /// or an interrupted recording left it. Either way it is not overwritten: it may be the only
+    /// copy of a session.
+    #[error(
+        "{}: {}",
+        partial.display(),
+        if *live {
+            "another process is writing this output right now; choose another output path"
+        } else {
+            "left by an interrupted recording (it may hold data: recover it with `contactd export`), \
+             so it is not overwritten; move or delete it, or choose another output path"
+        }
+    )]
+    PartialExists {
+        /// The temporary file that is in the way.
+        partial: PathBuf,
+        /// Whether a live writer holds its lock.
+        live: bool,
+    },
     /// A pre-processing step got arguments or data it cannot work on.
     #[error("preprocess {step}: {problem}")]
     Preprocess {

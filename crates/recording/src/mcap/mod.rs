@@ -261,6 +261,51 @@ mod tests {
         assert!(run2.len() >= run.len());
     }
 
+    /// A second writer of the same output, live or after a crash, never touches the first one's
+    /// temporary file (reliability finding 2).
+    #[test]
+    fn a_second_writer_of_the_same_output_is_refused_and_changes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("busy.mcap");
+        let mut first = SessionWriter::create(&path, WriterOptions::default()).unwrap();
+        first.write_wrench(5, 5, &[1.0; 6]).unwrap();
+        first.flush().unwrap();
+        let partial = partial_path(&path);
+        let before = std::fs::read(&partial).unwrap();
+        match SessionWriter::create(&path, WriterOptions::default()) {
+            Err(RecordingError::PartialExists { partial: p, live }) => {
+                assert_eq!(p, partial);
+                assert!(live, "the first writer holds the lock");
+            }
+            other => panic!("expected PartialExists, got {other:?}"),
+        }
+        assert_eq!(std::fs::read(&partial).unwrap(), before);
+        // One-shot writers go through the same door.
+        assert!(matches!(
+            write_mcap(&sample_run(3), &path),
+            Err(RecordingError::PartialExists { live: true, .. })
+        ));
+        // The first writer is unaffected and finishes normally.
+        first.write_wrench(6, 6, &[2.0; 6]).unwrap();
+        assert_eq!(first.finish().unwrap(), path);
+        assert_eq!(read_mcap(&path).unwrap().0.len(), 2);
+
+        // A leftover of an interrupted writer (dropped here; a SIGKILL releases the lock the
+        // same way) is kept, and the error says it is not live.
+        let other = dir.path().join("crashed.mcap");
+        let mut w = SessionWriter::create(&other, WriterOptions::default()).unwrap();
+        w.write_wrench(5, 5, &[1.0; 6]).unwrap();
+        drop(w);
+        let leftover = std::fs::read(partial_path(&other)).unwrap();
+        let err = SessionWriter::create(&other, WriterOptions::default()).unwrap_err();
+        assert!(matches!(
+            err,
+            RecordingError::PartialExists { live: false, .. }
+        ));
+        assert!(err.to_string().contains("interrupted recording"), "{err}");
+        assert_eq!(std::fs::read(partial_path(&other)).unwrap(), leftover);
+    }
+
     #[test]
     fn session_writer_finish_renames_and_rejects_misuse() {
         let dir = tempfile::tempdir().unwrap();

@@ -149,8 +149,36 @@ pub fn partial_path(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// Creates `partial` exclusively and holds an advisory lock on it for the writer's lifetime.
+///
+/// A fixed temporary name shared by two writers would let the second truncate and rename the
+/// first one's open file (both recordings corrupted), and truncating a crash leftover would
+/// destroy the only copy of a session. So an existing file is never touched: its lock tells a
+/// live writer from a leftover, and the error says which.
+fn create_locked_partial(partial: &Path) -> Result<File, RecordingError> {
+    match File::options().write(true).create_new(true).open(partial) {
+        Ok(file) => {
+            // Nobody else can hold the lock of a file we just created; a filesystem without
+            // locks only loses the live/stale distinction, not the protection.
+            let _ = file.try_lock();
+            Ok(file)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let live = File::open(partial)
+                .map(|f| matches!(f.try_lock_shared(), Err(std::fs::TryLockError::WouldBlock)))
+                .unwrap_or(false);
+            Err(RecordingError::PartialExists {
+                partial: partial.to_path_buf(),
+                live,
+            })
+        }
+        Err(e) => Err(RecordingError::io(partial, "create", e)),
+    }
+}
+
 impl SessionWriter {
-    /// Creates `<path>.partial` (replacing a stale one) and writes the MCAP header.
+    /// Creates `<path>.partial` (never replacing an existing one, see [`RecordingError::PartialExists`])
+    /// and writes the MCAP header.
     pub fn create(path: &Path, opts: WriterOptions) -> Result<SessionWriter, RecordingError> {
         if opts.chunk_size == 0 {
             return Err(RecordingError::Writer {
@@ -159,7 +187,7 @@ impl SessionWriter {
             });
         }
         let partial = partial_path(path);
-        let file = File::create(&partial).map_err(|e| RecordingError::io(&partial, "create", e))?;
+        let file = create_locked_partial(&partial)?;
         let writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_level(opts.compression_level)
@@ -535,8 +563,9 @@ impl SessionWriter {
             .map_err(|e| RecordingError::io(&partial, "flush", e.into_error()))?;
         file.sync_all()
             .map_err(|e| RecordingError::io(&partial, "sync", e))?;
-        drop(file);
+        // Rename while still holding the lock, so no second writer can slip in between.
         std::fs::rename(&partial, &path).map_err(|e| RecordingError::io(&path, "rename", e))?;
+        drop(file);
         Ok(path)
     }
 }
