@@ -3,8 +3,8 @@
 //! convergence and time. It is the command the scikit-learn comparison (`scripts/bench_fit.sh`)
 //! runs.
 //!
-//! Input CSV: a header naming at least `fx,fy,fz,tx,ty,tz,phase` (any order, other columns
-//! ignored), `#` comment lines and blank lines skipped. Rows with phase 0 (unlabelled) are skipped.
+//! Input: labelled runs, CSV or MCAP, read by `contactd-recording` (so the same rules and error
+//! messages as everywhere else); samples with a missing wrench value are skipped.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -16,7 +16,7 @@ use contactd_gmm::{CovarianceType, FitJob, GmmParams, fit_many};
 /// Arguments of `contactd fit`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Labelled run(s) (CSV with header `t,fx,fy,fz,tx,ty,tz,phase`); several are concatenated.
+    /// Labelled run(s), CSV (header `t,fx,fy,fz,tx,ty,tz,phase`) or MCAP; several are pooled.
     #[arg(long, required = true, num_args = 1..)]
     pub input: Vec<PathBuf>,
     /// Component counts: `A..B` (inclusive), `A..=B`, a list `1,2,5`, or one number.
@@ -51,9 +51,6 @@ pub struct Args {
     pub standardize: bool,
 }
 
-const CHANNELS: [&str; 6] = ["fx", "fy", "fz", "tx", "ty", "tz"];
-const PHASE_NAMES: [&str; 5] = ["approach", "contact", "sliding", "chamfer", "insertion"];
-
 /// Parses `1..20`, `1..=20`, `1,2,5` or `7`.
 fn parse_m(s: &str) -> anyhow::Result<Vec<usize>> {
     let s = s.trim();
@@ -81,75 +78,29 @@ fn parse_m(s: &str) -> anyhow::Result<Vec<usize>> {
 /// Samples grouped by phase label: label -> row-major `n x 6`.
 type Phases = BTreeMap<u32, Vec<f64>>;
 
-/// Reads labelled wrench samples from one CSV file.
-fn read_csv(path: &Path, phases: &mut Phases) -> anyhow::Result<()> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut cols: Option<([usize; 6], usize, usize)> = None;
-    for (lineno, line) in text.lines().enumerate() {
-        let line_no = lineno + 1;
-        let t = line.trim();
-        if t.is_empty() || t.starts_with('#') {
-            continue;
-        }
-        let fields: Vec<&str> = t.split(',').map(str::trim).collect();
-        let Some((idx, phase_col, width)) = cols else {
-            let find = |name: &str| fields.iter().position(|f| *f == name);
-            let mut idx = [0usize; 6];
-            for (k, name) in CHANNELS.iter().enumerate() {
-                idx[k] = find(name).with_context(|| {
-                    format!(
-                        "{}: line {line_no}: header lacks column {name:?} (expected t,fx,fy,fz,tx,ty,tz,phase)",
-                        path.display()
-                    )
-                })?;
-            }
-            let p = find("phase").with_context(|| {
-                format!(
-                    "{}: line {line_no}: header lacks column \"phase\"",
-                    path.display()
-                )
-            })?;
-            cols = Some((idx, p, fields.len()));
-            continue;
-        };
-        if fields.len() != width {
-            bail!(
-                "{}: line {line_no}: {} fields, header has {width}",
-                path.display(),
-                fields.len()
-            );
-        }
-        let parse = |c: usize| -> anyhow::Result<f64> {
-            fields[c].parse::<f64>().with_context(|| {
-                format!(
-                    "{}: line {line_no}, column {}: {:?} is not a number",
-                    path.display(),
-                    c + 1,
-                    fields[c]
-                )
-            })
-        };
-        let label = parse(phase_col)?;
-        if !(label >= 0.0 && label.fract() == 0.0 && label < 256.0) {
-            bail!(
-                "{}: line {line_no}, column {}: phase {label} is not a label 0..=255",
-                path.display(),
-                phase_col + 1
-            );
-        }
-        if label == 0.0 {
-            continue;
-        }
-        let row = phases.entry(label as u32).or_default();
-        for &c in &idx {
-            row.push(parse(c)?);
+/// Adds the labelled samples of one run (CSV or MCAP, read and validated by
+/// `contactd-recording`) to `phases`; samples with a missing (non-finite) wrench are skipped
+/// and counted in the return value.
+fn add_run(path: &Path, phases: &mut Phases) -> anyhow::Result<usize> {
+    let run = contactd_recording::load_run(path)?;
+    let Some(labels) = &run.phase else {
+        bail!(
+            "{}: the run has no phase labels (a `phase` column or /lwr/phase topic)",
+            path.display()
+        );
+    };
+    let mut skipped = 0;
+    for (w, &label) in run.wrench.iter().zip(labels) {
+        if w.iter().all(|v| v.is_finite()) {
+            phases
+                .entry(u32::from(label))
+                .or_default()
+                .extend_from_slice(w);
+        } else {
+            skipped += 1;
         }
     }
-    if cols.is_none() {
-        bail!("{}: no header line", path.display());
-    }
-    Ok(())
+    Ok(skipped)
 }
 
 /// Runs the sweep.
@@ -160,11 +111,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .parse()
         .with_context(|| format!("--covariance {:?}", args.covariance))?;
     let mut phases = Phases::new();
+    let mut skipped = 0;
     for p in &args.input {
-        read_csv(p, &mut phases)?;
+        skipped += add_run(p, &mut phases)?;
     }
     if phases.is_empty() {
-        bail!("no labelled samples (phase >= 1) in the input");
+        bail!("no labelled samples in the input");
+    }
+    if skipped > 0 {
+        eprintln!("skipped {skipped} samples with a missing wrench value");
     }
     let params: Vec<GmmParams> = ms
         .iter()
@@ -234,7 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             entries.push(serde_json::json!({
                 "phase": label,
-                "name": PHASE_NAMES.get(label as usize - 1).copied().unwrap_or(""),
+                "name": contactd_recording::DEFAULT_PHASE_NAMES.get(label as usize - 1).copied().unwrap_or(""),
                 "samples": samples,
                 "mean_log_likelihood": ll,
                 "iterations": iters,
@@ -286,20 +241,23 @@ mod tests {
     }
 
     #[test]
-    fn csv_any_column_order_with_comments() {
+    fn runs_in_any_column_order_grouped_by_phase_with_errors_naming_the_place() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("r.csv");
         std::fs::write(
             &p,
-            "# a comment\nphase,tz,ty,tx,fz,fy,fx,t\n1,6,5,4,3,2,1,0.0\n\n0,1,1,1,1,1,1,0.1\n2,1,2,3,4,5,6,0.2\n",
+            "# a comment\nphase,tz,ty,tx,fz,fy,fx,t\n1,6,5,4,3,2,1,0.0\n\n1,1,1,1,,1,1,0.1\n2,1,2,3,4,5,6,0.2\n",
         )
         .unwrap();
         let mut ph = Phases::new();
-        read_csv(&p, &mut ph).unwrap();
+        assert_eq!(add_run(&p, &mut ph).unwrap(), 1, "the row with a gap");
         assert_eq!(ph[&1], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         assert_eq!(ph[&2], vec![6.0, 5.0, 4.0, 3.0, 2.0, 1.0]);
         std::fs::write(&p, "t,fx,fy,fz,tx,ty,tz,phase\n0,1,2,3,x,5,6,1\n").unwrap();
-        let e = read_csv(&p, &mut Phases::new()).unwrap_err().to_string();
-        assert!(e.contains("line 2, column 5"), "{e}");
+        let e = format!("{:#}", add_run(&p, &mut Phases::new()).unwrap_err());
+        assert!(e.contains("r.csv:2:") && e.contains("column tx"), "{e}");
+        std::fs::write(&p, "t,fx,fy,fz,tx,ty,tz\n0,1,2,3,4,5,6\n").unwrap();
+        let e = add_run(&p, &mut Phases::new()).unwrap_err().to_string();
+        assert!(e.contains("no phase labels"), "{e}");
     }
 }
