@@ -38,6 +38,61 @@ pub(crate) fn exp_nonpos(x: f64) -> f64 {
     if x < -708.0 { 0.0 } else { v }
 }
 
+/// [`exp_nonpos`] on four values at once, written so that the compiler vectorises it. The same
+/// range reduction and degree-12 polynomial, evaluated by Estrin's scheme (about half the
+/// dependent steps of Horner's, which is what a few exponentials per sample wait on), so the
+/// result may differ from [`exp_nonpos`] in the last bit.
+#[inline]
+pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    // c[i] = 1 / i!
+    const C: [f64; 13] = [
+        1.0,
+        1.0,
+        0.5,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+    ];
+    std::array::from_fn(|l| {
+        // Compare-and-select rather than `clamp` (whose NaN rule blocks vectorisation); a NaN
+        // fails both tests and passes through, as with `clamp`.
+        let v = if x[l] < -708.0 { -708.0 } else { x[l] };
+        let xc = if v > 0.0 { 0.0 } else { v };
+        let t = xc * LOG2E + MAGIC;
+        let k = t - MAGIC;
+        let r = (xc - k * LN2_HI) - k * LN2_LO;
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let r8 = r4 * r4;
+        let p01 = C[0] + C[1] * r;
+        let p23 = C[2] + C[3] * r;
+        let p45 = C[4] + C[5] * r;
+        let p67 = C[6] + C[7] * r;
+        let p89 = C[8] + C[9] * r;
+        let p1011 = C[10] + C[11] * r;
+        let p0_3 = p01 + p23 * r2;
+        let p4_7 = p45 + p67 * r2;
+        let p8_11 = p89 + p1011 * r2;
+        let p8_12 = p8_11 + C[12] * r4;
+        let p = (p0_3 + p4_7 * r4) + p8_12 * r8;
+        let ki = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+        let scale = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
+        // Below -708 the result underflows to 0; a NaN stays NaN.
+        if x[l] < -708.0 { 0.0 } else { p * scale }
+    })
+}
+
 /// Sum with four accumulators (vectorises; order fixed, so results are deterministic).
 #[inline]
 pub(crate) fn sum(a: &[f64]) -> f64 {
@@ -159,6 +214,31 @@ pub(crate) fn cov_from_upper(d: usize, u: &[f64]) -> Option<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exp_lanes_match_libm_and_the_scalar_version() {
+        let mut x: f64 = -750.0;
+        while x <= 0.0 {
+            let v = exp_nonpos_lanes([x, x * 0.5, x * 0.01, f64::NEG_INFINITY]);
+            for (l, xl) in [x, x * 0.5, x * 0.01].into_iter().enumerate() {
+                let (e, s) = (xl.exp(), exp_nonpos(xl));
+                if xl < -708.0 {
+                    assert_eq!(v[l], 0.0);
+                } else {
+                    assert!(
+                        (v[l] - e).abs() <= 4.0 * f64::EPSILON * e,
+                        "x={xl} {} {e}",
+                        v[l]
+                    );
+                    assert!((v[l] - s).abs() <= 2.0 * f64::EPSILON * s, "x={xl}");
+                }
+            }
+            assert_eq!(v[3], 0.0);
+            x += 0.0137;
+        }
+        assert!(exp_nonpos_lanes([f64::NAN; 4]).iter().all(|v| v.is_nan()));
+        assert_eq!(exp_nonpos_lanes([0.0; 4]), [1.0; 4]);
+    }
 
     #[test]
     fn exp_matches_libm() {

@@ -1,7 +1,7 @@
 //! Per-sample scoring for the real-time path: everything is precomputed in [`Scorer::new`].
 
-use crate::kernels::dispatch_dim;
-use crate::linalg::exp_nonpos;
+use crate::kernels::{MAX_FIXED, dispatch_dim};
+use crate::linalg::exp_nonpos_lanes;
 use crate::model::Gmm;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -10,8 +10,10 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 ///
 /// Holds per component the raw-space mean, the upper-triangular precision factor `U`
 /// (`Sigma^-1 = U U^T`, standardisation folded in) and the log-normaliser
-/// `ln w - D/2 ln 2 pi + ln det U`, plus a `K`-slot scratch buffer. Dimensions up to 8 run on
-/// unrolled fixed-size code. `Clone + Send + Sync`; clone one per thread.
+/// `ln w - D/2 ln 2 pi + ln det U`, plus a scratch buffer. Full covariances of dimension up to
+/// 8 are scored four components per pass from a structure-of-arrays copy (SIMD lanes), and the
+/// exponentials of the log-sum-exp four at a time; other shapes run scalar code.
+/// `Clone + Send + Sync`; clone one per thread.
 ///
 /// Contract for bad input (never a panic, never an allocation):
 /// - `x.len() != dim` gives `NaN` (and leaves `out` untouched);
@@ -27,7 +29,46 @@ pub struct Scorer {
     /// Full: `k x d x d`; diagonal: `k x d`.
     factors: Vec<f64>,
     log_norm: Vec<f64>,
+    /// Full covariance with `d <= MAX_FIXED`: the same numbers in blocks of [`LANES`]
+    /// components, structure of arrays (see [`pack_blocks`]), so one pass computes four
+    /// quadratic forms in SIMD lanes. Empty otherwise.
+    blocks: Vec<f64>,
+    /// `k` rounded up to a multiple of [`LANES`] (padding lanes score `-inf`).
     scratch: Vec<f64>,
+}
+
+/// Components scored together (two SSE2 or one AVX register of `f64`).
+const LANES: usize = 4;
+
+/// Length of one block of [`LANES`] components in dimension `d`: means (`d x LANES`), the
+/// packed upper triangle of `U` column by column (`d(d+1)/2 x LANES`), log-normalisers.
+const fn block_len(d: usize) -> usize {
+    (d + d * (d + 1) / 2 + 1) * LANES
+}
+
+/// Packs AoS means / full factors / log-normalisers into SoA blocks; padding lanes get a zero
+/// factor and a `-inf` log-normaliser, so they add exactly nothing to the log-sum-exp.
+fn pack_blocks(d: usize, k: usize, means: &[f64], factors: &[f64], log_norm: &[f64]) -> Vec<f64> {
+    let n_blocks = k.div_ceil(LANES);
+    let mut out = Vec::with_capacity(n_blocks * block_len(d));
+    for b in 0..n_blocks {
+        let lane = |l: usize| {
+            let c = b * LANES + l;
+            (c < k).then_some(c)
+        };
+        for i in 0..d {
+            out.extend((0..LANES).map(|l| lane(l).map_or(0.0, |c| means[c * d + i])));
+        }
+        for j in 0..d {
+            for i in 0..=j {
+                out.extend(
+                    (0..LANES).map(|l| lane(l).map_or(0.0, |c| factors[c * d * d + i * d + j])),
+                );
+            }
+        }
+        out.extend((0..LANES).map(|l| lane(l).map_or(f64::NEG_INFINITY, |c| log_norm[c])));
+    }
+    out
 }
 
 impl Scorer {
@@ -48,6 +89,11 @@ impl Scorer {
             }
             log_norm.push(model.weights()[c].ln() - 0.5 * d as f64 * LN_2PI + log_det);
         }
+        let blocks = if !diagonal && (1..=MAX_FIXED).contains(&d) {
+            pack_blocks(d, k, &means, &factors, &log_norm)
+        } else {
+            Vec::new()
+        };
         Scorer {
             dim: d,
             k,
@@ -55,7 +101,8 @@ impl Scorer {
             means,
             factors,
             log_norm,
-            scratch: vec![0.0; k],
+            blocks,
+            scratch: vec![f64::NEG_INFINITY; k.div_ceil(LANES) * LANES],
         }
     }
 
@@ -77,7 +124,7 @@ impl Scorer {
         }
         let x = &x[..self.dim];
         self.component_log_probs(x);
-        lse_in_place(&mut self.scratch, false)
+        lse_in_place(&mut self.scratch, self.k, false)
     }
 
     /// Writes the posterior of each component into `out` (length `K`) and returns `ln p(x)`.
@@ -92,8 +139,8 @@ impl Scorer {
             return f64::NAN;
         }
         self.component_log_probs(x);
-        let ll = lse_in_place(&mut self.scratch, true);
-        out.copy_from_slice(&self.scratch);
+        let ll = lse_in_place(&mut self.scratch, self.k, true);
+        out.copy_from_slice(&self.scratch[..self.k]);
         ll
     }
 
@@ -104,11 +151,11 @@ impl Scorer {
             return false;
         }
         self.component_log_probs(x);
-        out.copy_from_slice(&self.scratch);
+        out.copy_from_slice(&self.scratch[..self.k]);
         true
     }
 
-    #[inline]
+    #[inline(always)]
     fn component_log_probs(&mut self, x: &[f64]) {
         let (d, k) = (self.dim, self.k);
         if self.diagonal {
@@ -121,6 +168,8 @@ impl Scorer {
                 &self.log_norm,
                 &mut self.scratch,
             );
+        } else if !self.blocks.is_empty() {
+            dispatch_dim!(d, full_probs_blocks(x, &self.blocks, &mut self.scratch));
         } else {
             dispatch_dim!(
                 d,
@@ -133,6 +182,44 @@ impl Scorer {
                     &mut self.scratch
                 )
             );
+        }
+    }
+}
+
+/// [`LANES`] components at a time from the SoA blocks: the lane loops are straight-line code
+/// over `[f64; LANES]`, which the compiler turns into SIMD arithmetic.
+#[inline]
+fn full_probs_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
+    if D == 0 || d != D || x.len() < D {
+        return;
+    }
+    let len = block_len(D);
+    let tri = D * (D + 1) / 2;
+    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
+    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
+        let blk = &blk[..len];
+        let at = |t: usize, l: usize| blk[t * LANES + l];
+        let mut diff = [[0.0f64; LANES]; D];
+        for i in 0..D {
+            for l in 0..LANES {
+                diff[i][l] = xs[i] - at(i, l);
+            }
+        }
+        let mut q = [0.0f64; LANES];
+        for j in 0..D {
+            let mut y = [0.0f64; LANES];
+            for i in 0..=j {
+                let t = D + j * (j + 1) / 2 + i;
+                for l in 0..LANES {
+                    y[l] += diff[i][l] * at(t, l);
+                }
+            }
+            for l in 0..LANES {
+                q[l] += y[l] * y[l];
+            }
+        }
+        for l in 0..LANES {
+            out[l] = at(D + tri, l) - 0.5 * q[l];
         }
     }
 }
@@ -209,27 +296,34 @@ fn diag_probs(
     }
 }
 
-/// `ln sum exp(v)`; with `normalise`, also turns `v` into `exp(v - lse)`.
+/// `ln sum exp(v[..k])`; with `normalise`, also turns `v[..k]` into `exp(v - lse)`. `v` is
+/// padded to a multiple of [`LANES`] with `-inf` (which contributes exactly 0).
 #[inline]
-fn lse_in_place(v: &mut [f64], normalise: bool) -> f64 {
+fn lse_in_place(v: &mut [f64], k: usize, normalise: bool) -> f64 {
     let mut m = f64::NEG_INFINITY;
-    for &x in v.iter() {
+    for &x in &v[..k.min(v.len())] {
         m = if x > m { x } else { m };
     }
     if m == f64::NEG_INFINITY || m.is_nan() {
         return m;
     }
-    let mut s = 0.0;
-    for x in v.iter_mut() {
-        let e = exp_nonpos(*x - m);
+    let mut acc = [0.0f64; LANES];
+    for chunk in v.chunks_exact_mut(LANES) {
+        let e = exp_nonpos_lanes(std::array::from_fn(|l| chunk[l] - m));
         if normalise {
-            *x = e;
+            chunk.copy_from_slice(&e);
         }
-        s += e;
+        for l in 0..LANES {
+            acc[l] += e[l];
+        }
     }
+    let s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
     if normalise {
         let inv = 1.0 / s;
-        v.iter_mut().for_each(|x| *x *= inv);
+        let (head, pad) = v.split_at_mut(k.min(v.len()));
+        head.iter_mut().for_each(|x| *x *= inv);
+        // Padding lanes must stay `-inf`: the diagonal path does not rewrite them.
+        pad.fill(f64::NEG_INFINITY);
     }
     m + s.ln()
 }

@@ -380,3 +380,45 @@ fn types_are_send_and_sync() {
     check::<Gmr>();
     check::<GmmParams>();
 }
+
+/// The scorer's blocked fast path (four components per pass, padding lanes for K not a multiple
+/// of four) against the batch scorer, which shares none of its code, for fixed-size and
+/// run-time dimensions and every remainder of K mod 4.
+#[test]
+fn scorer_fast_paths_agree_with_score_samples_for_every_k_remainder() {
+    for d in [1usize, 2, 6, 9] {
+        // Five blobs with hash noise: continuous, no duplicates, enough for K = 20 in 1-D.
+        let data: Vec<f64> = (0..1500 * d)
+            .map(|i| {
+                let (s, j) = ((i / d) as f64, (i % d) as f64);
+                let h = ((s * 12.9898 + j * 78.233).sin() * 43_758.545_3).fract();
+                h * (1.0 + j) + ((i / d) % 5) as f64 * 3.0
+            })
+            .collect();
+        for k in [1usize, 2, 3, 4, 5, 8, 20] {
+            for cov in [CovarianceType::Full, CovarianceType::Diag] {
+                let g = GmmParams::new(k)
+                    .covariance_type(cov)
+                    .seed(3)
+                    .max_iter(20)
+                    .reg_covar(1e-3)
+                    .fit(&data, d)
+                    .unwrap()
+                    .model;
+                let want = g.score_samples(&data);
+                let mut sc = g.scorer();
+                let mut resp = vec![0.0; k];
+                for (x, w) in data.chunks_exact(d).zip(&want).step_by(7) {
+                    let got = sc.log_likelihood(x);
+                    assert!(
+                        (got - w).abs() <= 1e-9 * w.abs().max(1.0),
+                        "d={d} k={k} {cov:?}: {got} vs {w}"
+                    );
+                    assert_eq!(sc.responsibilities(x, &mut resp), got);
+                    let sum: f64 = resp.iter().sum();
+                    assert!((sum - 1.0).abs() < 1e-12, "d={d} k={k}: sum {sum}");
+                }
+            }
+        }
+    }
+}
