@@ -42,38 +42,10 @@ pub fn apply(r: &[f64; 9], v: &[f64]) -> [f64; 3] {
     ]
 }
 
-/// Rotation vector (axis · angle, angle in [0, π]) of a rotation matrix.
+/// Rotation vector (axis · angle, angle in [0, π]) of a rotation matrix: the log map of
+/// `contactd-recording`, which the twist pre-processing uses too.
 pub fn log(r: &[f64; 9]) -> [f64; 3] {
-    let vee = [r[7] - r[5], r[2] - r[6], r[3] - r[1]];
-    let cos = ((r[0] + r[4] + r[8] - 1.0) / 2.0).clamp(-1.0, 1.0);
-    let angle = cos.acos();
-    if angle < 1e-6 {
-        let s = 0.5 + angle * angle / 12.0;
-        return vee.map(|v| v * s);
-    }
-    if std::f64::consts::PI - angle < 1e-6 {
-        // Near π the antisymmetric part vanishes; the axis comes from the symmetric part.
-        let diag = [r[0], r[4], r[8]];
-        let k = (0..3)
-            .max_by(|&a, &b| diag[a].total_cmp(&diag[b]))
-            .unwrap_or(0);
-        let mut axis = [0.0; 3];
-        axis[k] = ((diag[k] + 1.0) / 2.0).max(0.0).sqrt();
-        for j in 0..3 {
-            if j != k && axis[k] > 0.0 {
-                axis[j] = (r[k * 3 + j] + r[j * 3 + k]) / (4.0 * axis[k]);
-            }
-        }
-        let n = axis
-            .iter()
-            .map(|v| v * v)
-            .sum::<f64>()
-            .sqrt()
-            .max(f64::MIN_POSITIVE);
-        return axis.map(|v| v / n * angle);
-    }
-    let s = angle / (2.0 * angle.sin());
-    vee.map(|v| v * s)
+    contactd_recording::preprocess::rotation_vector(r)
 }
 
 /// Rotation matrix of a rotation vector (Rodrigues' formula).

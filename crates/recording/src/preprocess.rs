@@ -263,11 +263,11 @@ pub fn twist_from_pose(pose: &[[f64; 12]], rate_hz: f64) -> Result<Vec<[f64; 6]>
         }
         let q = &pose[i - 1];
         let r = |f: &[f64; 12], row: usize, col: usize| f[row * 4 + col];
-        // D = R_t R_{t-1}^T
-        let mut d = [[0.0; 3]; 3];
-        for (a, row) in d.iter_mut().enumerate() {
-            for (b, v) in row.iter_mut().enumerate() {
-                *v = (0..3).map(|k| r(p, a, k) * r(q, b, k)).sum();
+        // D = R_t R_{t-1}^T, row-major.
+        let mut d = [0.0; 9];
+        for a in 0..3 {
+            for b in 0..3 {
+                d[a * 3 + b] = (0..3).map(|k| r(p, a, k) * r(q, b, k)).sum();
             }
         }
         let w = rotation_vector(&d);
@@ -283,10 +283,11 @@ pub fn twist_from_pose(pose: &[[f64; 12]], rate_hz: f64) -> Result<Vec<[f64; 6]>
     Ok(out)
 }
 
-/// The rotation vector (axis · angle) of a rotation matrix.
-fn rotation_vector(d: &[[f64; 3]; 3]) -> [f64; 3] {
-    let vee = [d[2][1] - d[1][2], d[0][2] - d[2][0], d[1][0] - d[0][1]];
-    let cos = ((d[0][0] + d[1][1] + d[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+/// The rotation vector (axis · angle, angle in `[0, π]`) of a row-major 3×3 rotation matrix —
+/// the SO(3) log map, stable near 0 and π. Shared with `contactd-prior`.
+pub fn rotation_vector(r: &[f64; 9]) -> [f64; 3] {
+    let vee = [r[7] - r[5], r[2] - r[6], r[3] - r[1]];
+    let cos = ((r[0] + r[4] + r[8] - 1.0) / 2.0).clamp(-1.0, 1.0);
     let angle = cos.acos();
     if angle < 1e-6 {
         // sin θ ≈ θ: θ/(2 sin θ) → 1/2 (+θ²/12).
@@ -295,7 +296,7 @@ fn rotation_vector(d: &[[f64; 3]; 3]) -> [f64; 3] {
     }
     if std::f64::consts::PI - angle < 1e-6 {
         // Near π the antisymmetric part vanishes; take the axis from the symmetric part.
-        let diag = [d[0][0], d[1][1], d[2][2]];
+        let diag = [r[0], r[4], r[8]];
         let k = (0..3)
             .max_by(|&a, &b| diag[a].total_cmp(&diag[b]))
             .unwrap_or(0);
@@ -303,7 +304,7 @@ fn rotation_vector(d: &[[f64; 3]; 3]) -> [f64; 3] {
         axis[k] = ((diag[k] + 1.0) / 2.0).max(0.0).sqrt();
         for j in 0..3 {
             if j != k && axis[k] > 0.0 {
-                axis[j] = (d[k][j] + d[j][k]) / (4.0 * axis[k]);
+                axis[j] = (r[k * 3 + j] + r[j * 3 + k]) / (4.0 * axis[k]);
             }
         }
         let n = axis
