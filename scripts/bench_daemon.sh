@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Daemon benchmark (issue 7): `contactd run` driven by the FRI emulator at 1 kHz for N cycles
 # (default 100000) while classifying, publishing to 8 subscribers and recording.
-# Usage: scripts/bench_daemon.sh [CYCLES] [SUBSCRIBERS]
+# Usage: [BENCH_RT=1] scripts/bench_daemon.sh [CYCLES] [SUBSCRIBERS]   (BENCH_RT=1: SCHED_FIFO, pinning, mlockall)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p contactd --bin contactd --example bench_daemon

@@ -5,7 +5,8 @@
 //! CPU of the daemon process (per thread too).
 //!
 //! Run with `scripts/bench_daemon.sh` (builds `contactd` and this example in release first).
-//! Usage: `bench_daemon [CYCLES] [SUBSCRIBERS]` (defaults 100000 and 8).
+//! Usage: `bench_daemon [CYCLES] [SUBSCRIBERS]` (defaults 100000 and 8); `BENCH_RT=1` turns on
+//! SCHED_FIFO, pinning and mlockall for the daemon's FRI thread.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -110,9 +111,21 @@ fn main() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let rec = dir.path().join("bench.mcap");
     let cfg_path = dir.path().join("bench.toml");
+    // BENCH_RT=1: the real-time options of `config/contactd.toml` (SCHED_FIFO 80 on the FRI
+    // thread, pinned to the last core, mlockall), for a side-by-side run against the defaults.
+    let rt = std::env::var("BENCH_RT").is_ok_and(|v| v == "1");
+    let last_core = std::thread::available_parallelism().map_or(0, |n| n.get() - 1);
+    let rt_section = if rt {
+        format!("[rt]\nsched_fifo_priority = 80\ncpu = {last_core}\nmlockall = true\n")
+    } else {
+        String::new()
+    };
+    println!("rt options: {}", if rt { "on" } else { "off" });
     std::fs::write(
         &cfg_path,
-        "[telemetry]\nstatus_interval_s = 0\n[publish]\nmax_subscribers = 16\ndrain_interval_us = 1000\n",
+        format!(
+            "[telemetry]\nstatus_interval_s = 0\n[publish]\nmax_subscribers = 16\ndrain_interval_us = 1000\n{rt_section}"
+        ),
     )?;
     let fri: SocketAddr = format!("127.0.0.1:{}", free_port()).parse()?;
     let publish: SocketAddr = format!("127.0.0.1:{}", free_port()).parse()?;
