@@ -145,11 +145,8 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
             detail: "the file does not start with the MCAP magic bytes".into(),
         });
     }
-    // A damaged chunk header can claim any uncompressed size, and the mcap crate allocates
-    // that much before it decompresses: read only up to the first implausible chunk.
-    let (usable, damaged) = plausible_prefix(bytes);
     let reader = ::mcap::read::LinearReader::new_with_options(
-        &bytes[..usable],
+        bytes,
         [::mcap::read::Options::IgnoreEndMagic].into(),
     )
     .map_err(|e| RecordingError::NotMcap {
@@ -190,12 +187,19 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
         first = false;
         match rec {
             Record::Chunk { header, data } => {
+                // A damaged chunk header can claim any uncompressed size, and the mcap crate
+                // allocates that much before it decompresses (an abort, not an error).
+                if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED {
+                    report.truncated = true;
+                    report.stop_reason = Some(format!(
+                        "damaged chunk {}: claims {} uncompressed bytes (more than {MAX_CHUNK_UNCOMPRESSED})",
+                        report.chunks_recovered + 1,
+                        header.uncompressed_size
+                    ));
+                    break;
+                }
                 // Decode the whole chunk first: a damaged chunk contributes nothing.
-                let records: Result<Vec<Record<'_>>, _> =
-                    match ::mcap::read::ChunkReader::new(header, &data) {
-                        Ok(r) => r.collect(),
-                        Err(e) => Err(e),
-                    };
+                let records = chunk_records(&header, &data);
                 match records {
                     Ok(records) => {
                         for r in records {
@@ -216,12 +220,6 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
             Record::Footer(_) => footer = true,
             other => apply(&mut dec, &mut report, other)?,
         }
-    }
-    if let Some(why) = damaged
-        && !footer
-    {
-        report.truncated = true;
-        report.stop_reason = Some(why);
     }
     if !footer && !report.truncated {
         report.truncated = true;
@@ -357,45 +355,34 @@ fn build_run(
     Ok(run)
 }
 
+/// A chunk's records, decompressed here rather than by mcap's `ChunkReader`, which sizes its
+/// buffer by the length field of each record *inside* the chunk: a damaged byte there (or a
+/// compression field damaged to "none") made it allocate ~7e18 bytes and abort. Decompressing
+/// into at most `uncompressed_size` bytes (already bounded by the caller) and reading the
+/// records with a length limit of what is really there turns every such case into an error.
+fn chunk_records(
+    header: &::mcap::records::ChunkHeader,
+    data: &[u8],
+) -> Result<Vec<Record<'static>>, String> {
+    let expected = usize::try_from(header.uncompressed_size).map_err(|e| e.to_string())?;
+    let plain: Vec<u8> = match header.compression.as_str() {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(data, expected).map_err(|e| format!("zstd: {e}"))?,
+        other => return Err(format!("unsupported chunk compression {other:?}")),
+    };
+    if plain.len() != expected {
+        return Err(format!(
+            "decompressed to {} bytes, the header says {expected}",
+            plain.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&plain) != header.uncompressed_crc {
+        return Err("CRC mismatch".into());
+    }
+    ::mcap::read::LinearReader::sans_magic(&plain)
+        .map(|r| r.map(|r| r.into_owned()).map_err(|e| e.to_string()))
+        .collect()
+}
+
 /// Largest uncompressed chunk we accept; our writer closes chunks at 128 KiB.
 const MAX_CHUNK_UNCOMPRESSED: u64 = 256 << 20;
-
-/// The length of the prefix of `bytes` whose top-level chunks all claim a plausible
-/// uncompressed size, and why it stops early (if it does). Record framing: opcode (1 byte),
-/// content length (u64 LE), content; a chunk's content starts with start time, end time and
-/// uncompressed size (three u64 LE).
-fn plausible_prefix(bytes: &[u8]) -> (usize, Option<String>) {
-    const CHUNK_OPCODE: u8 = 0x06;
-    let mut pos = ::mcap::MAGIC.len();
-    loop {
-        let Some(header) = bytes.get(pos..pos + 9) else {
-            return (bytes.len(), None);
-        };
-        let mut len = [0u8; 8];
-        len.copy_from_slice(&header[1..9]);
-        let len = u64::from_le_bytes(len);
-        if header[0] == CHUNK_OPCODE
-            && let Some(field) = bytes.get(pos + 9 + 16..pos + 9 + 24)
-        {
-            let mut size = [0u8; 8];
-            size.copy_from_slice(field);
-            let size = u64::from_le_bytes(size);
-            if size > MAX_CHUNK_UNCOMPRESSED {
-                return (
-                    pos,
-                    Some(format!(
-                        "damaged chunk at byte {pos}: claims {size} uncompressed bytes \
-                         (more than {MAX_CHUNK_UNCOMPRESSED})"
-                    )),
-                );
-            }
-        }
-        match usize::try_from(len)
-            .ok()
-            .and_then(|l| pos.checked_add(9)?.checked_add(l))
-        {
-            Some(next) if next <= bytes.len() => pos = next,
-            _ => return (bytes.len(), None),
-        }
-    }
-}
