@@ -23,7 +23,7 @@ mod writer;
 
 pub use reader::{ReadReport, read_mcap, read_mcap_bytes};
 pub use writer::{
-    Attachment, SessionWriter, WriterOptions, partial_path, write_mcap, write_mcap_with,
+    Attachment, PriorMsg, SessionWriter, WriterOptions, partial_path, write_mcap, write_mcap_with,
 };
 
 /// Wrench samples (`geometry_msgs/msg/WrenchStamped`).

@@ -72,6 +72,11 @@ pub const PHASE_LIKELIHOODS: &str = r##"{"$schema":"https://json-schema.org/draf
 /// JSON Schema of `lwr.PhaseDecision`.
 pub const PHASE_DECISION: &str = r##"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"lwr.PhaseDecision","type":"object","properties":{"timestamp":{"$ref":"#/$defs/time"},"phase":{"type":"string"},"phase_index":{"type":"integer","minimum":0},"phase_filtered":{"type":"string"},"phase_filtered_index":{"type":"integer","minimum":0},"confidence":{"type":["number","null"]},"flags":{"type":"integer","minimum":0}},"required":["timestamp","phase","phase_index","phase_filtered","phase_filtered_index","confidence","flags"],"additionalProperties":false,"$defs":{"time":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"required":["sec","nsec"],"additionalProperties":false}}}"##;
 
+/// JSON Schema of `contactd.PriorExpected` (the behaviour prior's output per sample in contact):
+/// expected wrench (GMR mean) and its standard deviation, the EMA-filtered measured wrench the
+/// deviation was computed from, and the Mahalanobis deviation. Non-finite numbers are `null`.
+pub const PRIOR_EXPECTED: &str = r##"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"contactd.PriorExpected","type":"object","properties":{"timestamp":{"$ref":"#/$defs/time"},"material":{"type":"string"},"time_since_contact_s":{"type":["number","null"],"minimum":0},"onset":{"type":"boolean"},"beyond_horizon":{"type":"boolean"},"expected_wrench":{"$ref":"#/$defs/wrench"},"expected_std":{"$ref":"#/$defs/wrench"},"filtered_wrench":{"$ref":"#/$defs/wrench"},"deviation":{"type":["number","null"],"minimum":0}},"required":["timestamp","material","time_since_contact_s","onset","beyond_horizon","expected_wrench","expected_std","filtered_wrench","deviation"],"additionalProperties":false,"$defs":{"time":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"required":["sec","nsec"],"additionalProperties":false},"wrench":{"type":"array","items":{"type":["number","null"]},"minItems":6,"maxItems":6,"description":"Fx Fy Fz (N) Tx Ty Tz (N m)"}}}"##;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,7 +91,12 @@ mod tests {
                 assert_eq!(line, SEP);
             }
         }
-        for s in [PHASE_LABEL, PHASE_LIKELIHOODS, PHASE_DECISION] {
+        for s in [
+            PHASE_LABEL,
+            PHASE_LIKELIHOODS,
+            PHASE_DECISION,
+            PRIOR_EXPECTED,
+        ] {
             let v: serde_json::Value = serde_json::from_str(s).unwrap();
             assert_eq!(v["type"], "object");
         }

@@ -12,7 +12,8 @@ use serde::Serialize;
 use super::cdr::{self, Header};
 use super::schemas;
 use super::{
-    TOPIC_DECISION, TOPIC_JOINTS, TOPIC_LIKELIHOODS, TOPIC_PHASE_LABEL, TOPIC_POSE, TOPIC_WRENCH,
+    TOPIC_DECISION, TOPIC_JOINTS, TOPIC_LIKELIHOODS, TOPIC_PHASE_LABEL, TOPIC_POSE, TOPIC_PRIOR,
+    TOPIC_WRENCH,
 };
 use crate::{RecordingError, Run};
 
@@ -102,6 +103,35 @@ struct DecisionMsg<'a> {
     phase_filtered_index: usize,
     confidence: f64,
     flags: u32,
+}
+
+/// One `contactd.PriorExpected` message ([`SessionWriter::write_prior`]): the behaviour prior's
+/// output for one sample in contact.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PriorMsg<'a> {
+    /// Material the prior was asked about.
+    pub material: &'a str,
+    /// Seconds since contact onset.
+    pub time_since_contact_s: f64,
+    /// True on the sample where contact began.
+    pub onset: bool,
+    /// Past the longest training contact: the prior extrapolates.
+    pub beyond_horizon: bool,
+    /// GMR conditional mean of the wrench (N, N m).
+    pub expected_wrench: [f64; 6],
+    /// Its standard deviation per axis.
+    pub expected_std: [f64; 6],
+    /// The measured wrench after the model's EMA (what the deviation compares).
+    pub filtered_wrench: [f64; 6],
+    /// Mahalanobis distance of `filtered_wrench` under the prior.
+    pub deviation: f64,
+}
+
+#[derive(Serialize)]
+struct PriorOut<'a> {
+    timestamp: Stamp,
+    #[serde(flatten)]
+    msg: &'a PriorMsg<'a>,
 }
 
 /// Streaming MCAP writer for the daemon's recorder thread (and [`write_mcap`]).
@@ -461,6 +491,32 @@ impl SessionWriter {
         self.buf = buf;
         self.json_result(r, TOPIC_DECISION)?;
         self.emit(TOPIC_DECISION, log_time_ns, stamp_ns)
+    }
+
+    /// A `contactd.PriorExpected` on [`TOPIC_PRIOR`] (non-finite numbers are written as `null`).
+    pub fn write_prior(
+        &mut self,
+        log_time_ns: u64,
+        stamp_ns: u64,
+        msg: &PriorMsg<'_>,
+    ) -> Result<(), RecordingError> {
+        self.channel(
+            TOPIC_PRIOR,
+            "contactd.PriorExpected",
+            "jsonschema",
+            schemas::PRIOR_EXPECTED,
+            "json",
+        )?;
+        let out = PriorOut {
+            timestamp: Stamp::from_ns(stamp_ns),
+            msg,
+        };
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let r = serde_json::to_writer(&mut buf, &out);
+        self.buf = buf;
+        self.json_result(r, TOPIC_PRIOR)?;
+        self.emit(TOPIC_PRIOR, log_time_ns, stamp_ns)
     }
 
     /// Any JSON message on a `jsonschema`/`json` channel (created on first use; a topic keeps its
