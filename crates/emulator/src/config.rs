@@ -206,6 +206,127 @@ impl Default for HandshakeConfig {
     }
 }
 
+/// A sensor fault: a constant offset added to `estExtTcpFT` of every measurement whose KRC time
+/// (`intf.timestamp`, periods × T since the emulator started; with the default script the
+/// replay starts at the same tick, so this is also the run's time) lies in `from_s..to_s`.
+/// Spec syntax: `wrench_offset=fz:15@2.0..4.0` (axes `fx fy fz tx ty tz`, several joined by
+/// `/`, e.g. `fx:-3/fz:15@20..26`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WrenchOffset {
+    /// Added to Fx Fy Fz (N) Tx Ty Tz (N m).
+    pub offset: [f64; 6],
+    /// Window start, KRC time in s (inclusive).
+    pub from_s: f64,
+    /// Window end, KRC time in s (exclusive).
+    pub to_s: f64,
+}
+
+/// Axis names of a `wrench_offset` spec, in `estExtTcpFT` order.
+const WRENCH_AXES: [&str; 6] = ["fx", "fy", "fz", "tx", "ty", "tz"];
+
+impl WrenchOffset {
+    /// Parses the value of a `wrench_offset=` spec item (`fz:15/fx:-3@2.0..4.0`).
+    ///
+    /// # Errors
+    /// [`ConfigError::FaultSpec`] naming the part that is wrong (`item` is the whole item).
+    pub fn parse_spec(item: &str, value: &str) -> Result<WrenchOffset, ConfigError> {
+        let bad = |reason: String| ConfigError::FaultSpec {
+            item: item.to_owned(),
+            reason,
+        };
+        let Some((axes, window)) = value.split_once('@') else {
+            return Err(bad(
+                "wrench_offset: expected AXIS:VALUE[/AXIS:VALUE...]@FROM..TO, e.g. fz:15@2.0..4.0"
+                    .to_owned(),
+            ));
+        };
+        let mut offset = [0.0; 6];
+        for part in axes.split('/').map(str::trim) {
+            let Some((axis, v)) = part.split_once(':') else {
+                return Err(bad(format!(
+                    "wrench_offset axis {part:?}: expected AXIS:VALUE, e.g. fz:15"
+                )));
+            };
+            let axis = axis.trim();
+            let Some(k) = WRENCH_AXES
+                .iter()
+                .position(|a| a.eq_ignore_ascii_case(axis))
+            else {
+                return Err(bad(format!(
+                    "wrench_offset axis {axis:?}: unknown; valid: fx fy fz tx ty tz"
+                )));
+            };
+            offset[k] = v.trim().parse().map_err(|_| {
+                bad(format!(
+                    "wrench_offset {axis} value {:?}: expected a number",
+                    v.trim()
+                ))
+            })?;
+        }
+        let Some((from, to)) = window.split_once("..") else {
+            return Err(bad(format!(
+                "wrench_offset window {window:?}: expected FROM..TO in s, e.g. 2.0..4.0"
+            )));
+        };
+        let num = |name: &str, t: &str| -> Result<f64, ConfigError> {
+            t.trim().parse().map_err(|_| {
+                bad(format!(
+                    "wrench_offset window {name} {:?}: expected a number of seconds",
+                    t.trim()
+                ))
+            })
+        };
+        let w = WrenchOffset {
+            offset,
+            from_s: num("start", from)?,
+            to_s: num("end", to)?,
+        };
+        w.validate()?;
+        Ok(w)
+    }
+
+    /// Checks the offsets (finite, at most 10 kN / kN m) and the window (finite, `0 <= from < to`).
+    ///
+    /// # Errors
+    /// [`ConfigError::Range`] with the key `faults.wrench_offset.<field>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        const KEYS: [&str; 6] = [
+            "faults.wrench_offset.offset[0] (fx)",
+            "faults.wrench_offset.offset[1] (fy)",
+            "faults.wrench_offset.offset[2] (fz)",
+            "faults.wrench_offset.offset[3] (tx)",
+            "faults.wrench_offset.offset[4] (ty)",
+            "faults.wrench_offset.offset[5] (tz)",
+        ];
+        for (key, v) in KEYS.into_iter().zip(self.offset) {
+            if !(v.is_finite() && v.abs() <= 1e4) {
+                return Err(ConfigError::range(key, v, "-10000.0..=10000.0"));
+            }
+        }
+        if !(self.from_s.is_finite() && self.from_s >= 0.0) {
+            return Err(ConfigError::range(
+                "faults.wrench_offset.from_s",
+                self.from_s,
+                "a finite number of seconds >= 0",
+            ));
+        }
+        if !(self.to_s.is_finite() && self.to_s > self.from_s) {
+            return Err(ConfigError::range(
+                "faults.wrench_offset.to_s",
+                self.to_s,
+                "a finite number of seconds > from_s",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether KRC time `t` (s) is inside the window.
+    pub fn active_at(&self, t: f64) -> bool {
+        t >= self.from_s && t < self.to_s
+    }
+}
+
 /// Rates and parameters of the injected faults. See [`crate::faults`] for the exact semantics.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -235,6 +356,10 @@ pub struct FaultConfig {
     /// Local address of the foreign socket. An allow-list by IP needs another IP:
     /// 127.0.0.2 works on Linux loopback (all of 127/8 is local there).
     pub foreign_bind: SocketAddr,
+    /// An offset added to the measured wrench over a time window (a sensor fault, independent
+    /// of the link fates above).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrench_offset: Option<WrenchOffset>,
 }
 
 impl Default for FaultConfig {
@@ -252,6 +377,7 @@ impl Default for FaultConfig {
             jitter_ms: 0.0,
             reply_loss: 0.0,
             foreign_bind: SocketAddr::from(([127, 0, 0, 2], 0)),
+            wrench_offset: None,
         }
     }
 }
@@ -263,6 +389,7 @@ impl FaultConfig {
             && self.delay_ms == 0.0
             && self.jitter_ms == 0.0
             && self.reply_loss == 0.0
+            && self.wrench_offset.is_none()
     }
 
     /// Sum of the per-datagram "fate" probabilities (at most one fate per datagram).
@@ -277,7 +404,8 @@ impl FaultConfig {
     }
 
     /// Applies a `key=value,key=value` spec (as on the command line) on top of `self`.
-    /// Keys: `loss dup reorder corrupt truncate wrong_id foreign delay_ms jitter_ms reply_loss seed`.
+    /// Keys: `loss dup reorder corrupt truncate wrong_id foreign delay_ms jitter_ms reply_loss seed`
+    /// and `wrench_offset=AXIS:VALUE[/AXIS:VALUE...]@FROM..TO` (see [`WrenchOffset`]).
     ///
     /// # Errors
     /// [`ConfigError::FaultSpec`] naming the bad item.
@@ -290,6 +418,10 @@ impl FaultConfig {
                 });
             };
             let (key, value) = (key.trim(), value.trim());
+            if key == "wrench_offset" {
+                self.wrench_offset = Some(WrenchOffset::parse_spec(item, value)?);
+                continue;
+            }
             if key == "seed" {
                 self.seed = value.parse().map_err(|_| ConfigError::FaultSpec {
                     item: item.to_owned(),
@@ -316,7 +448,7 @@ impl FaultConfig {
                     return Err(ConfigError::FaultSpec {
                         item: item.to_owned(),
                         reason: "unknown key; valid: loss dup reorder corrupt truncate wrong_id \
-                                 foreign delay_ms jitter_ms reply_loss seed"
+                                 foreign delay_ms jitter_ms reply_loss seed wrench_offset"
                             .to_owned(),
                     });
                 }
@@ -361,6 +493,9 @@ impl FaultConfig {
             if !(0.0..=1000.0).contains(&v) {
                 return Err(ConfigError::range(key, v, "0.0..=1000.0"));
             }
+        }
+        if let Some(w) = &self.wrench_offset {
+            w.validate()?;
         }
         Ok(())
     }

@@ -17,6 +17,10 @@
 //! | `foreign` | the datagram as usual **plus** a copy from the foreign socket | with an IP allow-list: 1 foreign drop, nothing else |
 //!
 //! A rejected datagram also leaves a gap of one in the accepted sequence.
+//! Independently of the fate, `wrench_offset` (a sensor fault) adds a fixed vector to
+//! `estExtTcpFT` of every measurement whose `intf.timestamp` lies in its window, before the
+//! fate is applied; `FaultCounts::wrench_offset` counts those measurements.
+//!
 //! `delay_ms` and `jitter_ms` delay every datagram (fixed + uniform 0..jitter); the link stays
 //! FIFO (a datagram is never delivered before one submitted earlier), so only `reorder` reorders
 //! and the counts stay exact. `reply_loss` drops replies before the judge sees them.
@@ -38,6 +42,7 @@ use crate::config::FaultConfig;
 pub const MSR_LEN: usize = 916;
 const OFF_PACKET_SIZE: usize = 4;
 const OFF_DATAGRAM_ID: usize = 6;
+const OFF_TIMESTAMP: usize = 140;
 const OFF_STATE: usize = 144;
 const OFF_QUALITY: usize = 146;
 const OFF_EST_EXT_TCP_FT: usize = 500;
@@ -119,6 +124,9 @@ pub struct FaultCounts {
     pub delayed: u64,
     /// Replies dropped on the return path.
     pub reply_dropped: u64,
+    /// Measurements whose wrench got the `wrench_offset` added.
+    #[serde(default)]
+    pub wrench_offset: u64,
 }
 
 impl FaultCounts {
@@ -212,6 +220,11 @@ impl FaultInjector {
             len: MSR_LEN,
             foreign: false,
         };
+        if let Some(w) = self.cfg.wrench_offset
+            && offset_wrench(&mut d.bytes, &w)
+        {
+            self.counts.wrench_offset += 1;
+        }
         if let Some(mut held) = self.held.take() {
             // The successor of a held datagram goes out clean, then the held one: one swap.
             d.at = at;
@@ -352,6 +365,23 @@ impl FaultInjector {
         }
         Fate::Clean
     }
+}
+
+/// Adds `w.offset` to `estExtTcpFT` if the measurement's timestamp is in the window.
+fn offset_wrench(bytes: &mut [u8; MSR_LEN], w: &crate::config::WrenchOffset) -> bool {
+    let mut ts = [0u8; 4];
+    ts.copy_from_slice(&bytes[OFF_TIMESTAMP..OFF_TIMESTAMP + 4]);
+    if !w.active_at(f64::from(f32::from_le_bytes(ts))) {
+        return false;
+    }
+    for (i, add) in w.offset.iter().enumerate() {
+        let off = OFF_EST_EXT_TCP_FT + 4 * i;
+        let mut b = [0u8; 4];
+        b.copy_from_slice(&bytes[off..off + 4]);
+        let v = f64::from(f32::from_le_bytes(b)) + add;
+        bytes[off..off + 4].copy_from_slice(&(v as f32).to_le_bytes());
+    }
+    true
 }
 
 fn corrupt(bytes: &mut [u8; MSR_LEN], kind: CorruptKind, rng: &mut ChaCha8Rng) {
@@ -526,6 +556,86 @@ mod tests {
         assert_eq!(a, run(&cfg));
         let other = run(&FaultConfig { seed: 10, ..cfg });
         assert_ne!(a, other);
+    }
+
+    #[test]
+    fn wrench_offset_is_added_in_its_window_only_and_counted() {
+        let mut cfg = FaultConfig::default();
+        cfg.apply_spec("wrench_offset=fz:15/tx:-0.5@0.015..0.045")
+            .unwrap();
+        assert!(!cfg.is_clean());
+        let mut f = FaultInjector::new(&cfg);
+        let mut seen = Vec::new();
+        for s in 0..10u16 {
+            let mut d = datagram(s);
+            // KRC time 10 ms per tick; wrench (1, 2, 3, 4, 5, 6).
+            d[OFF_TIMESTAMP..OFF_TIMESTAMP + 4]
+                .copy_from_slice(&(f32::from(s) * 0.01).to_le_bytes());
+            for i in 0..6 {
+                let off = OFF_EST_EXT_TCP_FT + 4 * i;
+                d[off..off + 4].copy_from_slice(&(i as f32 + 1.0).to_le_bytes());
+            }
+            let now = Duration::from_millis(u64::from(s));
+            f.submit(now, &d);
+            for out in drain(&mut f, now) {
+                let w: Vec<f32> = (0..6)
+                    .map(|i| {
+                        let off = OFF_EST_EXT_TCP_FT + 4 * i;
+                        f32::from_le_bytes(out.bytes[off..off + 4].try_into().unwrap())
+                    })
+                    .collect();
+                seen.push(w);
+            }
+        }
+        assert_eq!(seen.len(), 10);
+        for (s, w) in seen.iter().enumerate() {
+            // Ticks 2, 3, 4 (0.02, 0.03, 0.04 s) are inside; the bounds sit between ticks.
+            if (2..5).contains(&s) {
+                assert_eq!(w, &[1.0, 2.0, 18.0, 3.5, 5.0, 6.0], "tick {s}");
+            } else {
+                assert_eq!(w, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], "tick {s}");
+            }
+        }
+        assert_eq!(f.counts().wrench_offset, 3);
+        // Other fault counts are untouched by it.
+        assert_eq!(f.counts().expected_rejections(), 0);
+        assert_eq!(f.counts().delivered, 10);
+    }
+
+    #[test]
+    fn wrench_offset_spec_errors_name_the_part() {
+        let err = |spec: &str| {
+            FaultConfig::default()
+                .apply_spec(spec)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("wrench_offset=fz:15");
+        assert!(e.contains("wrench_offset") && e.contains("FROM..TO"), "{e}");
+        let e = err("wrench_offset=fw:15@1..2");
+        assert!(e.contains("axis \"fw\"") && e.contains("fx fy fz"), "{e}");
+        let e = err("wrench_offset=fz:lots@1..2");
+        assert!(e.contains("fz value \"lots\""), "{e}");
+        let e = err("wrench_offset=fz:15@1-2");
+        assert!(e.contains("window \"1-2\""), "{e}");
+        let e = err("wrench_offset=fz:15@a..2");
+        assert!(e.contains("start \"a\""), "{e}");
+        let e = err("wrench_offset=fz:15@3..2");
+        assert!(e.contains("faults.wrench_offset.to_s"), "{e}");
+        let e = err("wrench_offset=fz:1e9@1..2");
+        assert!(e.contains("offset[2] (fz)"), "{e}");
+        let e = err("wrench_offset=fz:1@-1..2");
+        assert!(e.contains("faults.wrench_offset.from_s"), "{e}");
+        // A valid one survives a TOML round trip of the config.
+        let mut c = FaultConfig::default();
+        c.apply_spec("wrench_offset=FX:-3/fz:15@20..26,seed=4")
+            .unwrap();
+        let w = c.wrench_offset.unwrap();
+        assert_eq!(w.offset, [-3.0, 0.0, 15.0, 0.0, 0.0, 0.0]);
+        assert_eq!((w.from_s, w.to_s), (20.0, 26.0));
+        let text = toml::to_string(&c).unwrap();
+        let back: FaultConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, c);
     }
 
     #[test]

@@ -314,7 +314,7 @@ impl Report {
              quality: final {} | perfect {:.2} s ok {:.2} s bad {:.2} s unacceptable {:.2} s ({} changes)\n\
              state: final {} | transitions: {}\n\
              violations: {} total (size {} id {} packetSize {} nonfinite {} refl {} dup {} late {} mirror {} flags-in-cmd {} flags-unsupported {})\n\
-             faults: dropped {} dup {} reordered {} corrupt {} truncated {} wrong-id {} foreign {} delayed {} reply-dropped {} (expected rejections {})\n\
+             faults: dropped {} dup {} reordered {} corrupt {} truncated {} wrong-id {} foreign {} delayed {} reply-dropped {} wrench-offset {} (expected rejections {})\n\
              script: {}",
             self.period_ms,
             self.speed,
@@ -374,6 +374,7 @@ impl Report {
             f.foreign,
             f.delayed,
             f.reply_dropped,
+            f.wrench_offset,
             f.expected_rejections(),
             match (&self.script.failed, self.script.completed) {
                 (Some(e), _) => format!("FAILED: {e}"),

@@ -57,7 +57,8 @@ struct Args {
     /// Replay speed: send every T/speed but claim T (overrides `speed`).
     #[arg(long)]
     speed: Option<f64>,
-    /// Faults, e.g. loss=0.1,dup=0.01,reorder=0.01,corrupt=0.02,truncate=0.01,jitter_ms=2,foreign=0.01
+    /// Faults, e.g. loss=0.1,dup=0.01,reorder=0.01,corrupt=0.02,truncate=0.01,jitter_ms=2,foreign=0.01;
+    /// a sensor offset over a KRC-time window: wrench_offset=fz:15@20.0..26.0 (axes fx..tz, joined by /)
     #[arg(long)]
     faults: Option<String>,
     /// Stop after this many seconds even if the KRL program has not finished.
