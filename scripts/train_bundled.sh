@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Reproduces the bundled classifier models config/models/shore30.json and shore6.json:
+# Reproduces the bundled classifier models config/models/shore30.json and shore6.json
+# (and, at the end, the behaviour prior config/models/prior.json):
 # trained on runs 00-03 of each material (DSM selection by leave-one-run-out CV over those four
 # runs, default staged search up to M = 20), runs 04-05 held out for testing. Then evaluates
 # them with the baselines of the paper's Table 1 and draws the figures into docs/bench/classifier/.
@@ -25,3 +26,12 @@ for mat in shore30 shore6; do
   "$bin" plot --kind confusion-filtered target/classifier/$mat-eval.json \
     -o docs/bench/classifier/classifier-$mat-confusion.png
 done
+
+# The bundled behaviour prior config/models/prior.json (used by `contactd demo` by default and by
+# the prior end-to-end test): one wrench-only GMM/GMR over both materials, trained on the same
+# runs 00-03 (M chosen by leave-one-run-out CV over the default candidates 2..12), runs 04-05
+# held out. About 28 KB; deterministic (seeded EM, one thread).
+"$bin" prior train \
+  --train sim/runs/shore30/run_00.mcap sim/runs/shore30/run_01.mcap sim/runs/shore30/run_02.mcap sim/runs/shore30/run_03.mcap \
+          sim/runs/shore6/run_00.mcap sim/runs/shore6/run_01.mcap sim/runs/shore6/run_02.mcap sim/runs/shore6/run_03.mcap \
+  --out config/models/prior.json --report target/classifier/prior-report.json --threads 1
