@@ -3,19 +3,24 @@
 
 Speaks version 1 of the subscriber protocol (docs/subscriber-protocol.md):
 
-  1. SUBSCRIBE (binary encoding), zero-padded to 512 bytes so the daemon's ACK always fits;
+  1. SUBSCRIBE (binary encoding 0, or with --prior encoding 2: binary + the behaviour prior),
+     zero-padded to 512 bytes so the daemon's ACK always fits;
   2. the ACK carries the lease id, the lease length and the phase names;
   3. RENEW with that lease id confirms the lease (samples start only after this), and is
      repeated every lease/3 to keep it;
-  4. each 256-byte SAMPLE is decoded with `struct` and one line is printed per sample;
+  4. each 256-byte SAMPLE (320-byte SAMPLE_PRIOR with --prior) is decoded with `struct` and one
+     line is printed per sample;
   5. UNSUBSCRIBE on exit (Ctrl-C, --count or --duration reached).
 
 Usage:
-  python3 examples/subscriber.py [--daemon 127.0.0.1:49950] [--decimate N]
+  python3 examples/subscriber.py [--daemon 127.0.0.1:49950] [--decimate N] [--prior]
                                  [--count N] [--duration SECONDS]
 
 Output, one line per sample, then a summary line:
   seq=1234 fri_seq=1234 state=MON quality=PERFECT decision=contact filtered=contact margin=3.210 truth=2 flags=0x0
+  with --prior the line goes on with the prior block:
+  ... prior_flags=0x3 deviation=2.310 t_contact=12.500 expected_fz=8.750 std_fz=1.250
+  (deviation, expected_fz and std_fz are nan when the prior has no prediction, bit 0x1 unset)
   summary received=200 lease_id=0x... phases=approach,contact,...
 """
 
@@ -29,8 +34,9 @@ import time
 MAGIC = b"CDSP"
 VERSION = 1
 SUBSCRIBE, RENEW, UNSUBSCRIBE = 0x01, 0x02, 0x03
-SAMPLE, ACK, NAK = 0x10, 0x81, 0x82
-SUBSCRIBE_MIN_LEN, CONTROL_MIN_LEN, SAMPLE_LEN = 512, 32, 256
+SAMPLE, SAMPLE_PRIOR, ACK, NAK = 0x10, 0x11, 0x81, 0x82
+SUBSCRIBE_MIN_LEN, CONTROL_MIN_LEN, SAMPLE_LEN, SAMPLE_PRIOR_LEN = 512, 32, 256, 320
+ENCODING_BINARY, ENCODING_BINARY_PRIOR = 0, 2
 NO_DECISION = 0xFF
 STATES = {0: "OFF", 1: "MON", 2: "CMD"}
 QUALITIES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
@@ -44,14 +50,19 @@ NAK_REASONS = {1: "not_allowed", 2: "full", 3: "unknown_lease", 4: "bad_value",
 # posterior, filtered posterior).
 SAMPLE_FMT = "<QQfHBBIiBBBBIdd8d8d8d"
 assert struct.calcsize(SAMPLE_FMT) == SAMPLE_LEN - 8
+# SAMPLE_PRIOR (kind 0x11) = the SAMPLE layout + this block at offset 256: expected wrench
+# 6 x f32, its std 6 x f32, deviation f32, time since contact f32, prior flags u32 (1 valid,
+# 2 in_contact, 4 onset, 8 beyond_horizon, 16 no_prior), 4 reserved bytes.
+PRIOR_FMT = "<6f6fffI4x"
+assert struct.calcsize(PRIOR_FMT) == SAMPLE_PRIOR_LEN - SAMPLE_LEN
 
 
 def header(kind, request_id):
     return MAGIC + bytes([VERSION, kind, 0, 0]) + struct.pack("<I", request_id)
 
 
-def subscribe_msg(request_id, decimation):
-    body = header(SUBSCRIBE, request_id) + struct.pack("<BBHI", 0, 0, decimation, 0)
+def subscribe_msg(request_id, decimation, encoding=ENCODING_BINARY):
+    body = header(SUBSCRIBE, request_id) + struct.pack("<BBHI", encoding, 0, decimation, 0)
     return body.ljust(SUBSCRIBE_MIN_LEN, b"\0")
 
 
@@ -95,6 +106,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--daemon", default="127.0.0.1:49950")
     ap.add_argument("--decimate", type=int, default=1)
+    ap.add_argument("--prior", action="store_true",
+                    help="subscribe with encoding 2 (SAMPLE_PRIOR) and print the prior block")
     ap.add_argument("--count", type=int, default=0, help="stop after N samples (0 = never)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0 = never)")
     args = ap.parse_args()
@@ -103,7 +116,9 @@ def main():
     sock.connect((host.strip("[]"), int(port)))
 
     rid = int.from_bytes(os.urandom(4), "little")
-    kind, d = exchange(sock, subscribe_msg(rid, args.decimate), rid)
+    encoding = ENCODING_BINARY_PRIOR if args.prior else ENCODING_BINARY
+    want_kind, want_len = (SAMPLE_PRIOR, SAMPLE_PRIOR_LEN) if args.prior else (SAMPLE, SAMPLE_LEN)
+    kind, d = exchange(sock, subscribe_msg(rid, args.decimate, encoding), rid)
     if kind == NAK:
         raise SystemExit("SUBSCRIBE " + refused(d))
     lease_id, lease_ms, _, phases = parse_ack(d)
@@ -137,13 +152,19 @@ def main():
                 continue
             if d[5] == NAK and d[12] == 3:  # unknown_lease: lease lost, stop
                 raise SystemExit("lease lost")
-            if d[5] != SAMPLE or len(d) != SAMPLE_LEN:
+            if d[5] != want_kind or len(d) != want_len:
                 continue  # renewal ACKs
             f = struct.unpack_from(SAMPLE_FMT, d, 8)
             seq, _, _, fri_seq, state, quality, flags, truth, _, dec, dec_f, _, _, margin = f[:14]
-            print("seq=%d fri_seq=%d state=%s quality=%s decision=%s filtered=%s margin=%.3f truth=%d flags=%#x"
-                  % (seq, fri_seq, STATES.get(state, "UNKNOWN"), QUALITIES.get(quality, "UNKNOWN"),
-                     name(dec), name(dec_f), margin, truth, flags))
+            line = ("seq=%d fri_seq=%d state=%s quality=%s decision=%s filtered=%s margin=%.3f truth=%d flags=%#x"
+                    % (seq, fri_seq, STATES.get(state, "UNKNOWN"), QUALITIES.get(quality, "UNKNOWN"),
+                       name(dec), name(dec_f), margin, truth, flags))
+            if args.prior:
+                p = struct.unpack_from(PRIOR_FMT, d, SAMPLE_LEN)
+                expected, std, deviation, t_contact, pflags = p[0:6], p[6:12], p[12], p[13], p[14]
+                line += (" prior_flags=%#x deviation=%.3f t_contact=%.3f expected_fz=%.3f std_fz=%.3f"
+                         % (pflags, deviation, t_contact, expected[2], std[2]))
+            print(line)
             received += 1
             if args.count and received >= args.count:
                 break

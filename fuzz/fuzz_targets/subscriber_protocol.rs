@@ -16,7 +16,8 @@ use std::time::Duration;
 use contactd::publish::Encoding;
 use contactd::publish::control::{Control, ControlConfig, Outcome};
 use contactd::publish::protocol::{
-    ACK_MAX_LEN, AckRepr, NakRepr, Request, RequestBody, SAMPLE_LEN, SampleRepr, SubscribeRepr,
+    ACK_MAX_LEN, AckRepr, NakRepr, Request, RequestBody, SAMPLE_LEN, SAMPLE_PRIOR_LEN, SampleRepr,
+    SubscribeRepr,
     parse_status_reply,
 };
 use contactd::publish::subscriptions::TableConfig;
@@ -59,6 +60,14 @@ fn parsers(data: &[u8]) {
         let mut buf2 = [0u8; SAMPLE_LEN];
         again.emit(&mut buf2);
         assert_eq!(buf, buf2, "SAMPLE emit -> parse -> emit is not stable");
+        // SAMPLE_PRIOR (encoding 2) is as stable, and its prior block survives a round trip.
+        let mut p1 = [0u8; SAMPLE_PRIOR_LEN];
+        s.emit_prior(&mut p1);
+        let again = SampleRepr::parse(&p1).expect("emitted SAMPLE_PRIOR parses");
+        let mut p2 = [0u8; SAMPLE_PRIOR_LEN];
+        again.emit_prior(&mut p2);
+        assert_eq!(p1, p2, "SAMPLE_PRIOR emit -> parse -> emit is not stable");
+        assert_eq!(&p1[8..SAMPLE_LEN], &buf[8..], "SAMPLE_PRIOR starts with the SAMPLE body");
         // The JSON encoding carries every integer field of the binary one.
         let phases: Vec<String> = (0..8).map(|i| format!("phase{i}")).collect();
         let mut json = Vec::new();
@@ -86,11 +95,22 @@ fn parsers(data: &[u8]) {
             (j.n_phases, j.decision, j.decision_filtered, j.valid),
             (s.n_phases, s.decision, s.decision_filtered, s.valid)
         );
+        assert_eq!(
+            j.prior.map(|p| p.flags),
+            s.prior.map(|p| p.flags),
+            "the JSON prior object carries the prior flags"
+        );
     }
     if let Ok(s) = SampleRepr::from_json(data) {
         let mut buf = [0u8; SAMPLE_LEN];
         s.emit(&mut buf);
         let _ = SampleRepr::parse(&buf).expect("a JSON sample re-encodes as a valid SAMPLE");
+        let mut p = [0u8; SAMPLE_PRIOR_LEN];
+        s.emit_prior(&mut p);
+        let back = SampleRepr::parse(&p).expect("a JSON sample re-encodes as a valid SAMPLE_PRIOR");
+        if let (Some(a), Some(b)) = (s.prior, back.prior) {
+            assert!(a.same_bits(&b), "prior block round trip");
+        }
     }
 }
 
@@ -159,7 +179,7 @@ fn control_plane(mut script: &[u8]) {
             op => {
                 let body = match op {
                     2 => RequestBody::Subscribe(SubscribeRepr {
-                        encoding: Encoding::from_code(h[4] & 1),
+                        encoding: Encoding::from_code(h[4] % 3),
                         filter: h[4] >> 7,
                         decimation: u16::from(h[4] >> 1),
                         lease_ms: u32::from(h[5]) * 20,

@@ -76,6 +76,8 @@ struct RawConfig {
     #[serde(default)]
     classifier: RawClassifier,
     #[serde(default)]
+    prior: RawPrior,
+    #[serde(default)]
     publish: PublishConfig,
     #[serde(default)]
     record: RawRecord,
@@ -110,6 +112,13 @@ struct RawRt {
 #[serde(deny_unknown_fields)]
 struct RawClassifier {
     model: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPrior {
+    model: Option<PathBuf>,
+    material: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -173,6 +182,16 @@ pub struct ClassifierConfig {
     pub model: Option<PathBuf>,
 }
 
+/// `[prior]`: the behaviour prior (expected wrench and deviation per sample in contact).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct PriorConfig {
+    /// Prior model (JSON from `contactd prior train`); `None` = no prior.
+    pub model: Option<PathBuf>,
+    /// Material the prior is asked about (a name in the model's material list; matched
+    /// case-insensitively when the model is loaded). `None` is fine for a single-material model.
+    pub material: Option<String>,
+}
+
 /// `[record]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordConfig {
@@ -202,6 +221,8 @@ pub struct Config {
     pub rt: RtConfig,
     /// `[classifier]`.
     pub classifier: ClassifierConfig,
+    /// `[prior]`.
+    pub prior: PriorConfig,
     /// `[publish]` (the publisher's own section).
     pub publish: PublishConfig,
     /// `[record]`.
@@ -435,6 +456,32 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         ));
     }
 
+    if let Some(p) = &raw.prior.model
+        && p.as_os_str().is_empty()
+    {
+        return Err(invalid(
+            "prior.model",
+            "\"\"",
+            "expected a file path (or omit the key)",
+        ));
+    }
+    if let Some(m) = &raw.prior.material
+        && (m.trim().is_empty() || m.len() > 64)
+    {
+        return Err(invalid(
+            "prior.material",
+            format!("{m:?}"),
+            "expected a material name of the prior model, e.g. \"shore30\" (or omit the key)",
+        ));
+    }
+    if raw.prior.material.is_some() && raw.prior.model.is_none() {
+        return Err(invalid(
+            "prior.material",
+            format!("{:?}", raw.prior.material.as_deref().unwrap_or("")),
+            "needs prior.model (the material is looked up in that model)",
+        ));
+    }
+
     let status = raw.telemetry.status_interval_s.unwrap_or(DEFAULT_STATUS_S);
     if !status.is_finite() || !(status == 0.0 || (0.1..=3600.0).contains(&status)) {
         return Err(invalid(
@@ -468,6 +515,10 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         },
         classifier: ClassifierConfig {
             model: raw.classifier.model,
+        },
+        prior: PriorConfig {
+            model: raw.prior.model,
+            material: raw.prior.material,
         },
         publish: raw.publish,
         record: RecordConfig {
@@ -539,6 +590,30 @@ mod tests {
             msg.contains("fri.allow[1]") && msg.contains("nope"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn prior_section_is_parsed_and_checked() {
+        let c = Config::from_toml_str(
+            "[prior]\nmodel = \"config/models/prior.json\"\nmaterial = \"shore6\"\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(
+            c.prior.model.as_deref(),
+            Some(Path::new("config/models/prior.json"))
+        );
+        assert_eq!(c.prior.material.as_deref(), Some("shore6"));
+        assert_eq!(Config::default().prior, PriorConfig::default());
+        let e = Config::from_toml_str("[prior]\nmodel = \"\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("prior.model"), "{e}");
+        let e = Config::from_toml_str("[prior]\nmodel = \"p.json\"\nmaterial = \" \"\n", "t")
+            .unwrap_err();
+        assert!(e.to_string().contains("prior.material"), "{e}");
+        let e = Config::from_toml_str("[prior]\nmaterial = \"shore30\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("needs prior.model"), "{e}");
+        let e = Config::from_toml_str("[prior]\nmodell = \"p.json\"\n", "f.toml").unwrap_err();
+        assert!(e.to_string().contains("modell"), "{e}");
     }
 
     #[test]

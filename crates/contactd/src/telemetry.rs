@@ -104,6 +104,8 @@ pub struct PipelineCounters {
     pub truth_match_filtered: AtomicU64,
     /// Samples with a truth label and a valid output.
     pub truth_scored: AtomicU64,
+    /// Samples with a valid behaviour-prior output (in contact, usable wrench).
+    pub prior_valid: AtomicU64,
 }
 
 /// Publisher figures the telemetry thread copies in periodically (the publisher owns them).
@@ -158,6 +160,7 @@ pub struct Telemetry {
     reject_names: [&'static str; REJECT_SLOTS],
     started_mono_ns: u64,
     model_loaded: bool,
+    prior_loaded: AtomicBool,
     rt_applied: Mutex<crate::daemon::rtsetup::RtApplied>,
 }
 
@@ -175,8 +178,14 @@ impl Telemetry {
             reject_names,
             started_mono_ns: crate::clock::mono_ns(),
             model_loaded,
+            prior_loaded: AtomicBool::new(false),
             rt_applied: Mutex::new(Default::default()),
         }
+    }
+
+    /// Notes that a behaviour prior is loaded (shown in the status under `prior`).
+    pub fn set_prior_loaded(&self, loaded: bool) {
+        self.prior_loaded.store(loaded, Relaxed);
     }
 
     /// Adds a batch of reply latencies handed over by the FRI thread.
@@ -292,6 +301,10 @@ impl Telemetry {
                 "invalid_wrench": g(&p.invalid_wrench),
                 "csr_raw": self.csr().0,
                 "csr_filtered": self.csr().1,
+            },
+            "prior": {
+                "loaded": self.prior_loaded.load(Relaxed),
+                "valid": g(&p.prior_valid),
             },
             "recorder": { "recorded": g(&p.recorded), "errors": g(&p.record_errors) },
             "latency_ns": { "reply": self.reply_latency() },

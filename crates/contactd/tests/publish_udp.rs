@@ -1,6 +1,7 @@
 //! The publisher over real UDP sockets on 127.0.0.1 (and 127.0.0.2 as a foreign source):
 //! subscribe, both encodings, renew, expiry, unsubscribe, limits, allow-list, malformed input,
-//! floods, the amplification rule, decimation, static destinations and the status query.
+//! floods, the amplification rule, decimation, static destinations, the status query and the
+//! behaviour prior's encodings (SAMPLE_PRIOR, the JSON `prior` object).
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
@@ -58,8 +59,29 @@ fn sample(seq: u64) -> ClassifiedSample {
         },
         output: out,
         flags: flag,
+        prior: None,
         classified_mono_ns: clock::mono_ns(),
     }
+}
+
+/// As [`sample`], with a deterministic behaviour-prior output: every third sample out of
+/// contact (invalid), the others valid with values that are functions of `seq`.
+fn sample_with_prior(seq: u64) -> ClassifiedSample {
+    let mut c = sample(seq);
+    let valid = !seq.is_multiple_of(3);
+    let k = (seq % 1000) as f64;
+    c.prior = Some(contactd_prior::PriorOutput {
+        valid,
+        in_contact: valid,
+        onset: seq % 3 == 1,
+        beyond_horizon: seq % 5 == 0,
+        time_since_contact_s: if valid { k * 0.01 } else { 0.0 },
+        expected_wrench: [0.5, -0.25, k * 0.125, 0.0, 0.01, -0.02],
+        expected_std: [1.0, 1.0, 2.0, 0.1, 0.1, 0.1],
+        filtered_wrench: [0.0; 6],
+        deviation: k * 0.5,
+    });
+    c
 }
 
 /// Pushes one sample per millisecond until dropped.
@@ -99,6 +121,10 @@ fn config() -> PublishConfig {
 }
 
 fn start(cfg: PublishConfig) -> Rig {
+    start_with(cfg, sample)
+}
+
+fn start_with(cfg: PublishConfig, make: fn(u64) -> ClassifiedSample) -> Rig {
     let (mut tx, rx) = rtrb::RingBuffer::<ClassifiedSample>::new(4096);
     let status = Arc::new(|| serde_json::json!({"daemon": "test", "answered": 42}));
     let publisher = Publisher::spawn(
@@ -115,7 +141,7 @@ fn start(cfg: PublishConfig) -> Rig {
         let mut seq = 0u64;
         while !stop2.load(Ordering::Relaxed) {
             seq += 1;
-            let _ = tx.push(sample(seq));
+            let _ = tx.push(make(seq));
             notifier.notify();
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -236,6 +262,89 @@ fn subscribe_and_receive_both_encodings() {
 
 fn protocol_of(c: &ClassifiedSample) -> SampleRepr {
     contactd::publish::to_wire(c)
+}
+
+#[test]
+fn prior_reaches_encoding_2_and_json_but_not_v1_binary() {
+    let rig = start_with(config(), sample_with_prior);
+    let mut v1 = Subscriber::connect(rig.addr(), opts(Encoding::Binary)).unwrap();
+    let mut v2 = Subscriber::connect(rig.addr(), opts(Encoding::BinaryPrior)).unwrap();
+    let mut json = Subscriber::connect(rig.addr(), opts(Encoding::Json)).unwrap();
+    assert_eq!(v2.encoding(), Encoding::BinaryPrior);
+    let (mut valid, mut invalid) = (0, 0);
+    for _ in 0..60 {
+        let a = next_sample(&mut v1);
+        assert_eq!(v1.last_datagram().len(), protocol::SAMPLE_LEN);
+        assert_eq!(v1.last_datagram()[5], 0x10, "v1 subscribers keep kind 0x10");
+        assert!(a.prior.is_none());
+        let want = protocol_of(&sample_with_prior(a.seq));
+        assert_eq!(
+            SampleRepr {
+                prior: None,
+                ..want
+            },
+            a
+        );
+
+        let b = next_sample(&mut v2);
+        assert_eq!(v2.last_datagram().len(), protocol::SAMPLE_PRIOR_LEN);
+        let want = protocol_of(&sample_with_prior(b.seq));
+        let (pb, pw) = (b.prior.unwrap(), want.prior.unwrap());
+        assert!(pb.same_bits(&pw), "{pb:?} vs {pw:?}");
+        assert_eq!(
+            SampleRepr { prior: None, ..b },
+            SampleRepr {
+                prior: None,
+                ..want
+            }
+        );
+        if pb.valid() {
+            valid += 1;
+            let k = (b.seq % 1000) as f32;
+            assert_eq!(pb.deviation, k * 0.5);
+            assert_eq!(pb.expected_wrench[2], k * 0.125);
+            assert!(pb.in_contact());
+        } else {
+            invalid += 1;
+            assert!(pb.deviation.is_nan() && pb.expected_wrench.iter().all(|v| v.is_nan()));
+            assert_eq!(pb.time_since_contact_s, 0.0);
+        }
+
+        let c = next_sample(&mut json);
+        let text: serde_json::Value = serde_json::from_slice(json.last_datagram()).unwrap();
+        let pj = &text["prior"];
+        let want = protocol_of(&sample_with_prior(c.seq)).prior.unwrap();
+        assert_eq!(pj["flags"], want.flags);
+        assert_eq!(pj["valid"], want.valid());
+        if want.valid() {
+            assert_eq!(pj["deviation"].as_f64().unwrap() as f32, want.deviation);
+            assert_eq!(
+                pj["expected_wrench"][2].as_f64().unwrap() as f32,
+                want.expected_wrench[2]
+            );
+        } else {
+            assert!(pj["deviation"].is_null());
+        }
+        assert!(c.prior.unwrap().same_bits(&want));
+    }
+    assert!(
+        valid > 10 && invalid > 5,
+        "{valid} valid, {invalid} invalid"
+    );
+}
+
+#[test]
+fn without_a_prior_encoding_2_says_no_prior_and_json_has_no_prior_key() {
+    let rig = start(config());
+    let mut v2 = Subscriber::connect(rig.addr(), opts(Encoding::BinaryPrior)).unwrap();
+    let mut json = Subscriber::connect(rig.addr(), opts(Encoding::Json)).unwrap();
+    for _ in 0..10 {
+        let p = next_sample(&mut v2).prior.unwrap();
+        assert_eq!(p.flags, protocol::prior_flags::NO_PRIOR);
+        next_sample(&mut json);
+        let text: serde_json::Value = serde_json::from_slice(json.last_datagram()).unwrap();
+        assert!(text.get("prior").is_none(), "{text}");
+    }
 }
 
 #[test]
@@ -719,4 +828,51 @@ fn python_subscriber_decodes_a_live_stream() {
     wait_until("script unsubscribed", || {
         rig.publisher.stats().subscribers == 0
     });
+}
+
+#[test]
+fn python_subscriber_decodes_the_prior_block() {
+    let rig = start_with(config(), sample_with_prior);
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/subscriber.py");
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .arg("--daemon")
+        .arg(rig.addr().to_string())
+        .arg("--prior")
+        .arg("--count")
+        .arg("200")
+        .arg("--duration")
+        .arg("5")
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<&str> = stdout.lines().filter(|l| l.starts_with("seq=")).collect();
+    assert!(lines.len() >= 100, "only {} samples", lines.len());
+    for l in &lines {
+        let field = |k: &str| {
+            l.split_whitespace()
+                .find_map(|w| w.strip_prefix(k))
+                .unwrap_or_else(|| panic!("no {k} in {l}"))
+                .to_owned()
+        };
+        let seq: u64 = field("seq=").parse().unwrap();
+        let want = protocol_of(&sample_with_prior(seq)).prior.unwrap();
+        assert_eq!(field("prior_flags="), format!("{:#x}", want.flags), "{l}");
+        if want.valid() {
+            assert_eq!(field("deviation="), format!("{:.3}", want.deviation), "{l}");
+            assert_eq!(
+                field("expected_fz="),
+                format!("{:.3}", want.expected_wrench[2]),
+                "{l}"
+            );
+            assert_eq!(field("std_fz="), "2.000", "{l}");
+        } else {
+            assert_eq!(field("deviation="), "nan", "{l}");
+        }
+    }
 }

@@ -3,13 +3,20 @@
 //! after warm-up. The counted stretch covers steady answering, a sequence gap, a duplicate, a
 //! rejected datagram, a watchdog expiry (lost marker), a controller restart, CMD→MON
 //! fallback and several latency hand-overs.
+//!
+//! The classifier thread's step is proved the same way: `ClassifyLoop::drain` with the bundled
+//! classifier model and the bundled behaviour prior over a bundled run, through contact, with a
+//! gap, an invalid wrench, a lost marker and a controller restart, pushing to both rings.
+//!
+//! Counts are per thread (both tests may run at once in this binary).
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::net::UdpSocket;
+use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use contactd::daemon::rt::{RtLoop, reject_names};
@@ -21,17 +28,25 @@ use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
 
 struct Counting;
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
 thread_local! {
     // `const` init and no destructor: reading it never allocates or registers anything.
     static COUNT_HERE: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
 fn note() {
     if COUNT_HERE.with(Cell::get) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        ALLOCS.with(|a| a.set(a.get() + 1));
     }
+}
+
+/// Runs `f` with counting on for this thread; returns the allocations it made.
+fn count_allocs(f: impl FnOnce()) -> u64 {
+    ALLOCS.with(|a| a.set(0));
+    COUNT_HERE.with(|c| c.set(true));
+    f();
+    COUNT_HERE.with(|c| c.set(false));
+    ALLOCS.with(Cell::get)
 }
 
 // SAFETY: every method forwards to `System` with the caller's arguments unchanged, so the
@@ -175,13 +190,11 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     while telemetry.fri.accepted.load(Ordering::Relaxed) < 200 {
         rt.step();
     }
-    ALLOCS.store(0, Ordering::Relaxed);
-    COUNT_HERE.with(|c| c.set(true));
-    while !done.load(Ordering::Relaxed) {
-        rt.step();
-    }
-    COUNT_HERE.with(|c| c.set(false));
-    let allocs = ALLOCS.load(Ordering::Relaxed);
+    let allocs = count_allocs(|| {
+        while !done.load(Ordering::Relaxed) {
+            rt.step();
+        }
+    });
     let replies = controller.join().unwrap();
     drainer.join().unwrap();
 
@@ -210,4 +223,100 @@ fn rt_loop_does_not_allocate_after_warm_up() {
         restarted += usize::from(s.flags & flags::CONTROLLER_RESTARTED != 0);
     }
     assert_eq!((lost, restarted), (1, 1));
+}
+
+#[test]
+fn classify_loop_with_classifier_and_prior_does_not_allocate() {
+    use contactd::daemon::classify::ClassifyLoop;
+    use contactd::daemon::sample::{ClassifiedSample, WrenchSample};
+    use contactd_fri::wire::FriQuality;
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let text = std::fs::read_to_string(root.join("config/models/shore30.json")).unwrap();
+    let model = contactd_classifier::Model::from_json(&text).unwrap();
+    let prior =
+        contactd::daemon::load_prior(&root.join("config/models/prior.json"), Some("shore30"))
+            .unwrap();
+    let run = contactd_recording::load_run(&root.join("sim/runs/shore30/run_05.mcap")).unwrap();
+    let n = 3000.min(run.len());
+    let samples: Vec<WrenchSample> = (0..n)
+        .map(|k| {
+            let mut w = run.wrench[k].map(|v| v as f32);
+            let mut fl = 0;
+            let mut missing = 0;
+            match k {
+                1800 => missing = 3,
+                2000 => w[2] = f32::NAN,
+                2200 => fl = flags::CONTROLLER_LOST,
+                2201 => fl = flags::CONTROLLER_RESTARTED,
+                _ => {}
+            }
+            WrenchSample {
+                fri_seq: k as u16,
+                fri_timestamp: k as f32 * 0.01,
+                recv_realtime_ns: 1,
+                recv_mono_ns: 1,
+                reply_mono_ns: 1,
+                wrench: w,
+                state: FriState::Mon,
+                quality: FriQuality::Perfect,
+                truth_phase: i32::from(run.phase.as_ref().map_or(0, |p| p[k])),
+                missing_before: missing,
+                flags: fl,
+            }
+        })
+        .collect();
+
+    let telemetry = Arc::new(Telemetry::new(reject_names(), true));
+    let (mut tx, rx) = rtrb::RingBuffer::new(8192);
+    let (ptx, mut prx) = rtrb::RingBuffer::<ClassifiedSample>::new(8192);
+    let (rtx, rrx) = rtrb::RingBuffer::<ClassifiedSample>::new(8192);
+    let mut l = ClassifyLoop::new(
+        rx,
+        Some(ptx),
+        Some(rtx),
+        Some(contactd_classifier::OnlineClassifier::new(&model)),
+        Arc::clone(&telemetry),
+    );
+    l.prior = Some(prior.live);
+    // Warm-up (not counted): the first 200 samples, before contact.
+    for s in &samples[..200] {
+        tx.push(*s).unwrap();
+    }
+    assert_eq!(l.drain(), 200);
+    let allocs = count_allocs(|| {
+        for chunk in samples[200..].chunks(100) {
+            for s in chunk {
+                let _ = tx.push(*s);
+            }
+            l.drain();
+        }
+    });
+    assert_eq!(
+        allocs, 0,
+        "the classifier thread allocated {allocs} times after warm-up"
+    );
+    // The counted stretch really ran the prior through contact and past every special case.
+    let mut out: Vec<ClassifiedSample> = Vec::new();
+    while let Ok(c) = prx.pop() {
+        out.push(c);
+    }
+    assert_eq!(out.len(), n);
+    assert_eq!(rrx.slots(), n, "the recorder ring got every sample too");
+    let valid = out
+        .iter()
+        .filter(|c| c.prior.is_some_and(|p| p.valid))
+        .count();
+    assert!(valid > 1000, "only {valid} samples with a valid prior");
+    for k in [1800, 2000, 2200] {
+        assert!(
+            !out[k].prior.unwrap().valid,
+            "sample {k} must skip the prior"
+        );
+    }
+    assert!(
+        out[2201].prior.unwrap().onset,
+        "a restart starts a new contact"
+    );
+    assert!(out.iter().filter(|c| c.output.valid).count() > 2000);
 }

@@ -1,7 +1,9 @@
 //! `contactd demo`: the whole product in one process. The daemon starts on loopback ephemeral
 //! ports with the bundled model, the FRI emulator replays a bundled held-out run into it, and a
 //! subscriber prints the live phase against the ground truth with a running classification
-//! success rate (CSR). The session is recorded to MCAP; a summary ends it.
+//! success rate (CSR) and, with the bundled behaviour prior (`config/models/prior.json`, on by
+//! default when present), the prior's deviation from the expected wrench. The session is
+//! recorded to MCAP; a summary ends it.
 //!
 //! Bundled files are looked up relative to the current directory first, then relative to the
 //! workspace this binary was built from, so `cargo run --release -p contactd -- demo` works
@@ -17,6 +19,7 @@ use anyhow::{Context, bail};
 use crate::config::Config;
 use crate::daemon::Daemon;
 use crate::daemon::sample::flags;
+use crate::publish::Encoding;
 use crate::publish::client::{Message, SubscribeOptions, Subscriber};
 
 /// Arguments of `contactd demo`.
@@ -31,6 +34,15 @@ pub struct Args {
     /// Model (default: the bundled `config/models/<material>.json`).
     #[arg(long, value_name = "PATH")]
     pub model: Option<PathBuf>,
+    /// Behaviour prior (default: the bundled `config/models/prior.json`, if present).
+    #[arg(long, value_name = "PATH", conflicts_with = "no_prior")]
+    pub prior: Option<PathBuf>,
+    /// Run without the behaviour prior.
+    #[arg(long)]
+    pub no_prior: bool,
+    /// Material the prior is asked about (default: `--material`).
+    #[arg(long, value_name = "NAME")]
+    pub prior_material: Option<String>,
     /// Replay speed: N times faster than real time (0.1..=100).
     #[arg(long, default_value_t = 1.0, value_name = "N")]
     pub rate: f64,
@@ -94,6 +106,16 @@ fn name(phases: &[String], label: i32) -> &str {
         .unwrap_or("?")
 }
 
+/// Median of finite values (sorts in place); NaN for none.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
 /// What a demo session produced (for tests and scripts).
 #[derive(Debug)]
 pub struct DemoOutcome {
@@ -107,6 +129,12 @@ pub struct DemoOutcome {
     pub received: u64,
     /// CSR (raw, filtered) over the labelled samples received.
     pub csr: (f64, f64),
+    /// The prior that was loaded, if any.
+    pub prior: Option<PathBuf>,
+    /// Samples received with a valid prior output.
+    pub prior_valid: u64,
+    /// Median deviation over those samples (NaN without any).
+    pub prior_deviation_median: f64,
     /// The finished recording and its sample count.
     pub recording: Option<(PathBuf, u64)>,
 }
@@ -132,6 +160,12 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
             "the demo needs a trained model: train one with `contactd train` or pass --model",
         )?,
     };
+    let prior_path = match (&args.prior, args.no_prior) {
+        (_, true) => None,
+        (Some(p), false) => Some(p.clone()),
+        // The bundled prior is optional: without it the demo runs as before.
+        (None, false) => find_bundled("config/models/prior.json").ok(),
+    };
     let run = contactd_recording::load_run(&run_path)
         .with_context(|| format!("loading the run {}", run_path.display()))?;
     if run.is_empty() {
@@ -145,6 +179,14 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     cfg.fri.listen = SocketAddr::from(([127, 0, 0, 1], 0));
     cfg.set_publish_listen(SocketAddr::from(([127, 0, 0, 1], 0)));
     cfg.classifier.model = Some(model_path.clone());
+    cfg.prior.model = prior_path.clone();
+    if prior_path.is_some() {
+        cfg.prior.material = Some(
+            args.prior_material
+                .clone()
+                .unwrap_or_else(|| args.material.clone()),
+        );
+    }
     cfg.record.path = Some(args.record.clone());
     cfg.telemetry.status_interval = None;
     let handle = Daemon::start(cfg).context("starting the daemon")?;
@@ -152,8 +194,15 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     let publish = handle
         .publish_addr()
         .context("the publisher is not running")?;
-    let mut sub = Subscriber::connect(publish, SubscribeOptions::default())
-        .context("subscribing to the daemon")?;
+    let opts = SubscribeOptions {
+        encoding: Some(if prior_path.is_some() {
+            Encoding::BinaryPrior
+        } else {
+            Encoding::Binary
+        }),
+        ..SubscribeOptions::default()
+    };
+    let mut sub = Subscriber::connect(publish, opts).context("subscribing to the daemon")?;
 
     let emu_cfg = contactd_emulator::EmulatorConfig {
         period_ms,
@@ -170,21 +219,25 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     if !args.quiet {
         writeln!(
             out,
-            "contactd demo: {} ({} samples at {} Hz, {}x) -> daemon FRI {} -> subscriber; model {}",
+            "contactd demo: {} ({} samples at {} Hz, {}x) -> daemon FRI {} -> subscriber; model {}; prior {}",
             run_path.display(),
             n_run,
             rate_hz,
             args.rate,
             handle.fri_addr(),
-            model_path.display()
+            model_path.display(),
+            prior_path
+                .as_ref()
+                .map_or_else(|| "none".to_owned(), |p| p.display().to_string())
         )?;
         writeln!(
             out,
-            "{:>7}  {:<10} {:<10} {:<10} {:>6}  {:>7} {:>7}",
-            "t [s]", "truth", "live", "filtered", "p", "CSR raw", "filt"
+            "{:>7}  {:<10} {:<10} {:<10} {:>6}  {:>7} {:>7} {:>7}",
+            "t [s]", "truth", "live", "filtered", "p", "CSR raw", "filt", "prior σ"
         )?;
     }
     let mut tally = Tally::default();
+    let mut deviations: Vec<f64> = Vec::new();
     let mut first_seq: Option<u16> = None;
     let mut next_line_s = 0.0;
     let line_every = 0.5;
@@ -206,6 +259,13 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                 let t = k as f64 * f64::from(period_ms) * 1e-3;
                 let live = s.decision_label();
                 let filt = s.decision_filtered_label();
+                let dev = match &s.prior {
+                    Some(p) if p.valid() => {
+                        deviations.push(f64::from(p.deviation));
+                        f64::from(p.deviation)
+                    }
+                    _ => f64::NAN,
+                };
                 if s.valid && s.truth_phase > 0 {
                     tally.scored += 1;
                     tally.raw_ok += u64::from(live == s.truth_phase);
@@ -222,7 +282,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                     let mark = if filt == s.truth_phase { ' ' } else { '*' };
                     writeln!(
                         out,
-                        "{t:>7.1}  {:<10} {:<10} {:<10} {p:>6.3}{mark} {:>6.1}% {:>6.1}%",
+                        "{t:>7.1}  {:<10} {:<10} {:<10} {p:>6.3}{mark} {:>6.1}% {:>6.1}% {dev:>7.2}",
                         name(&phases, s.truth_phase),
                         name(&phases, live),
                         name(&phases, filt),
@@ -301,6 +361,16 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         s["rings"]["to_publisher_drops"],
         s["rings"]["to_recorder_drops"]
     )?;
+    let prior_median = median(&mut deviations);
+    if prior_path.is_some() {
+        writeln!(
+            out,
+            "  prior: {} samples with an expected wrench, median deviation {:.2} (≈ {:.2} = √6 is nominal)",
+            deviations.len(),
+            prior_median,
+            6f64.sqrt()
+        )?;
+    }
     match &summary.recording {
         Some(p) => writeln!(
             out,
@@ -322,6 +392,9 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         accepted: summary.snapshot["fri"]["accepted"].as_u64().unwrap_or(0),
         received: tally.samples,
         csr: (raw, fil),
+        prior: prior_path,
+        prior_valid: deviations.len() as u64,
+        prior_deviation_median: prior_median,
         recording: Some((path, summary.recorded)),
     })
 }

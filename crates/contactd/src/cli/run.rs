@@ -27,6 +27,12 @@ pub struct Args {
     /// Contact-state model (overrides classifier.model).
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
+    /// Behaviour prior model (overrides prior.model).
+    #[arg(long, value_name = "FILE")]
+    pub prior: Option<PathBuf>,
+    /// Material the prior is asked about (overrides prior.material).
+    #[arg(long, value_name = "NAME")]
+    pub prior_material: Option<String>,
     /// MCAP recording of the session (overrides record.path).
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
@@ -75,6 +81,18 @@ pub fn load_config(args: &Args) -> anyhow::Result<Config> {
     }
     if let Some(m) = &args.model {
         cfg.classifier.model = Some(m.clone());
+    }
+    if let Some(p) = &args.prior {
+        cfg.prior.model = Some(p.clone());
+    }
+    if let Some(m) = &args.prior_material {
+        if m.trim().is_empty() {
+            anyhow::bail!("--prior-material: expected a material name of the prior model");
+        }
+        cfg.prior.material = Some(m.clone());
+    }
+    if cfg.prior.material.is_some() && cfg.prior.model.is_none() {
+        anyhow::bail!("--prior-material needs a prior model (--prior or prior.model)");
     }
     if let Some(r) = &args.record {
         cfg.record.path = Some(r.clone());

@@ -2,7 +2,8 @@
 //!
 //! Prints the live phase, a posterior bar, the margin, flags and, when the daemon forwards a
 //! ground-truth label, a running contact-state recognition rate (CSR, filtered decision vs.
-//! truth). Lines are throttled to `--interval-ms`; the CSR counts every sample received.
+//! truth) and, with `--prior`, the behaviour prior's deviation and time since contact. Lines
+//! are throttled to `--interval-ms`; the CSR counts every sample received.
 //! `--json` prints every sample's raw JSON text (one per line, for `jq`); `--status` prints the
 //! daemon's status JSON and exits.
 
@@ -21,9 +22,14 @@ pub struct Args {
     /// The daemon's publish address (`publish.listen`).
     #[arg(long, default_value = "127.0.0.1:49950")]
     pub daemon: SocketAddr,
-    /// Print each sample as raw JSON (subscribes with the JSON encoding).
+    /// Print each sample as raw JSON (subscribes with the JSON encoding; it carries a
+    /// `"prior"` object when the daemon has a prior loaded).
     #[arg(long)]
     pub json: bool,
+    /// Subscribe with the binary encoding that carries the behaviour prior (encoding 2) and
+    /// show its deviation.
+    #[arg(long)]
+    pub prior: bool,
     /// Receive only every Nth sample.
     #[arg(long, default_value_t = 1)]
     pub decimate: u16,
@@ -103,8 +109,25 @@ fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
     let csr = score.csr().map_or("CSR -".to_owned(), |(f, r)| {
         format!("CSR {f:5.1}% (raw {r:5.1}%, n={})", score.scored)
     });
+    let prior = match &s.prior {
+        Some(p) if p.valid() => format!(
+            " prior dev {:6.2} at {:5.1} s{}",
+            p.deviation,
+            p.time_since_contact_s,
+            if p.beyond_horizon() {
+                " (beyond horizon)"
+            } else {
+                ""
+            }
+        ),
+        Some(p) if p.flags & crate::publish::protocol::prior_flags::NO_PRIOR != 0 => {
+            " prior none".to_owned()
+        }
+        Some(_) => " prior -".to_owned(),
+        None => String::new(),
+    };
     format!(
-        "seq {:>8} {}/{:<7} {:<12} [{}] {:4.2} margin {:>8.2} raw {:<12} truth {:<12} {}{}",
+        "seq {:>8} {}/{:<7} {:<12} [{}] {:4.2} margin {:>8.2} raw {:<12} truth {:<12} {}{}{}",
         s.seq,
         s.state.name(),
         s.quality.name(),
@@ -115,6 +138,7 @@ fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
         name(phases, s.decision),
         truth,
         csr,
+        prior,
         if fl.is_empty() {
             String::new()
         } else {
@@ -134,6 +158,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let opts = SubscribeOptions {
         encoding: Some(if args.json {
             Encoding::Json
+        } else if args.prior {
+            Encoding::BinaryPrior
         } else {
             Encoding::Binary
         }),
@@ -233,5 +259,15 @@ mod tests {
         assert!(l.contains("truth contact"), "{l}");
         assert!(l.contains("CSR 100.0% (raw   0.0%, n=1)"), "{l}");
         assert!(l.contains("flags gap_filled"), "{l}");
+        assert!(!l.contains("prior"), "{l}");
+        s.prior = Some(crate::publish::protocol::PriorRepr {
+            flags: 3,
+            expected_wrench: [0.0; 6],
+            expected_std: [1.0; 6],
+            deviation: 4.5,
+            time_since_contact_s: 12.3,
+        });
+        let l = line(&s, &phases, &score);
+        assert!(l.contains("prior dev   4.50 at  12.3 s"), "{l}");
     }
 }

@@ -6,7 +6,16 @@
 //! ([`OnlineClassifier::skip`]) and the sample is flagged `GAP_FILLED`, so decisions stay
 //! aligned with controller time across losses. A `CONTROLLER_LOST` marker is passed on without
 //! touching the filter; a `CONTROLLER_RESTARTED` sample resets it (a new session is a new run).
-//! Without a model every output has `valid = false` and the `NO_MODEL` flag. A full downstream
+//! Without a model every output has `valid = false` and the `NO_MODEL` flag.
+//!
+//! With a behaviour prior ([`LivePrior`]) every measurement then goes through
+//! `PriorPredictor::step` on the controller's own clock (`fri_timestamp`: a replay at N× speed
+//! or lost datagrams keep the prior's time-since-contact axis right). Gap-filled samples,
+//! lost-controller markers and invalid wrenches get `prior.valid = false` without touching the
+//! predictor; a `CONTROLLER_RESTARTED` sample resets it first. The prior never runs on the FRI
+//! thread.
+//!
+//! A full downstream
 //! ring drops that sample for that consumer only, counts it and flags the next one it gets
 //! `RING_OVERFLOW`. The thread parks with a short timeout (and is unparked by the FRI thread)
 //! rather than spinning; it ends when the FRI side has hung up and the ring is empty.
@@ -16,6 +25,7 @@ use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
 use contactd_classifier::{OnlineClassifier, Output};
+use contactd_prior::{PriorOutput, PriorPredictor};
 
 use super::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::clock;
@@ -23,6 +33,19 @@ use crate::telemetry::Telemetry;
 
 /// Longest park between ring checks: bounds added latency if an unpark is missed.
 pub const PARK: Duration = Duration::from_micros(500);
+
+/// The behaviour prior as the classifier thread runs it: the predictor and the material code
+/// it is asked about (fixed for the session).
+#[derive(Debug)]
+pub struct LivePrior {
+    /// The allocation-free predictor.
+    pub predictor: PriorPredictor,
+    /// Index of the configured material in the model's material list.
+    pub material_code: u8,
+}
+
+/// Flags that make a sample unusable for the prior.
+const PRIOR_SKIP: u32 = flags::CONTROLLER_LOST | flags::GAP_FILLED | flags::INVALID_WRENCH;
 
 /// The classifier thread's state.
 #[derive(Debug)]
@@ -39,6 +62,8 @@ pub struct ClassifyLoop {
     pub publish_notify: Option<crate::publish::PublishNotifier>,
     /// The classifier, when a model is loaded.
     pub classifier: Option<OnlineClassifier>,
+    /// The behaviour prior, when one is loaded (set after [`ClassifyLoop::new`]).
+    pub prior: Option<LivePrior>,
     /// Shared counters.
     pub telemetry: Arc<Telemetry>,
     seq: u64,
@@ -62,6 +87,7 @@ impl ClassifyLoop {
             wake: Vec::new(),
             publish_notify: None,
             classifier,
+            prior: None,
             telemetry,
             seq: 0,
             publish_overflow: false,
@@ -110,6 +136,21 @@ impl ClassifyLoop {
             fl |= flags::NO_MODEL;
         }
         out.valid &= fl & flags::INVALID_WRENCH == 0;
+        let prior = self.prior.as_mut().map(|lp| {
+            if fl & flags::CONTROLLER_RESTARTED != 0 {
+                lp.predictor.reset();
+            }
+            let mut po = PriorOutput::default();
+            if fl & PRIOR_SKIP == 0 {
+                let w = s.wrench.map(f64::from);
+                lp.predictor
+                    .step(f64::from(s.fri_timestamp), lp.material_code, &w, &mut po);
+                if po.valid {
+                    p.prior_valid.fetch_add(1, Relaxed);
+                }
+            }
+            po
+        });
         self.seq += 1;
         p.classified.fetch_add(1, Relaxed);
         ClassifiedSample {
@@ -117,6 +158,7 @@ impl ClassifyLoop {
             sample: *s,
             output: out,
             flags: fl,
+            prior,
             classified_mono_ns: clock::mono_ns(),
         }
     }
@@ -212,6 +254,7 @@ mod tests {
         assert!(prx.pop().is_err(), "ring of 2 keeps 2");
         assert_eq!((a.seq, b.seq), (1, 2));
         assert!(!a.output.valid && a.flags & flags::NO_MODEL != 0);
+        assert!(a.prior.is_none(), "no prior loaded: no prior output");
         assert!(b.flags & flags::GAP_FILLED != 0);
         assert_eq!(t.pipe.publish_ring_drops.load(Relaxed), 2);
         assert_eq!(t.pipe.gap_filled.load(Relaxed), 1);
@@ -221,6 +264,72 @@ mod tests {
         let c = prx.pop().unwrap();
         assert_eq!(c.seq, 5);
         assert!(c.flags & flags::RING_OVERFLOW != 0);
+    }
+
+    #[test]
+    fn prior_skips_unusable_samples_without_touching_its_state_and_resets_on_restart() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/models/prior.json");
+        let loaded = crate::daemon::load_prior(&path, Some("SHORE30")).unwrap();
+        assert_eq!(loaded.material, "shore30");
+        let code = loaded.live.material_code;
+        let mut reference = loaded.live.predictor.clone();
+        let (_tx, rx) = rtrb::RingBuffer::new(4);
+        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let mut l = ClassifyLoop::new(rx, None, None, None, t.clone());
+        l.prior = Some(loaded.live);
+        let (mut valid, mut skipped) = (0u64, 0);
+        for i in 0..400u16 {
+            let mut s = sample(i, 0, 0, 0);
+            s.fri_timestamp = f32::from(i) * 0.01;
+            s.wrench = [-f32::from(i) * 0.01, 0.2, 9.0, 0.0, 0.0, 0.0];
+            let skip = match i % 50 {
+                10 => {
+                    s.missing_before = 2;
+                    true
+                }
+                20 => {
+                    s.flags = flags::CONTROLLER_LOST;
+                    true
+                }
+                30 => {
+                    s.wrench[1] = f32::NAN;
+                    true
+                }
+                _ => false,
+            };
+            let p = l.classify(&s).prior.expect("a prior is loaded");
+            if skip {
+                skipped += 1;
+                assert!(!p.valid, "sample {i} must not use the prior");
+            } else {
+                // The loop's predictor saw exactly the usable samples: same output as a
+                // reference fed only those.
+                let mut want = PriorOutput::default();
+                reference.step(
+                    f64::from(s.fri_timestamp),
+                    code,
+                    &s.wrench.map(f64::from),
+                    &mut want,
+                );
+                assert_eq!(p, want, "sample {i}");
+                valid += u64::from(p.valid);
+            }
+        }
+        assert_eq!(skipped, 24);
+        assert!(valid > 350, "{valid} valid");
+        assert_eq!(t.pipe.prior_valid.load(Relaxed), valid);
+        // Still in contact: the next sample continues the contact ...
+        let mut s = sample(400, 0, 0, 0);
+        s.fri_timestamp = 4.0;
+        s.wrench = [0.0, 0.0, 9.0, 0.0, 0.0, 0.0];
+        let p = l.classify(&s).prior.unwrap();
+        assert!(p.valid && !p.onset && p.time_since_contact_s > 3.9);
+        // ... but a controller restart starts a new contact, even with time running on.
+        s.flags = flags::CONTROLLER_RESTARTED;
+        s.fri_timestamp = 4.01;
+        let p = l.classify(&s).prior.unwrap();
+        assert!(p.valid && p.onset && p.time_since_contact_s == 0.0, "{p:?}");
     }
 
     #[test]

@@ -34,6 +34,7 @@ use std::time::Duration;
 use contactd_classifier::{Model, OnlineClassifier};
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
+use contactd_prior::{PriorModel, PriorPredictor};
 use serde_json::Value;
 
 use crate::config::Config;
@@ -50,6 +51,25 @@ pub enum DaemonError {
         path: PathBuf,
         /// What was wrong.
         message: String,
+    },
+    /// The prior model file could not be read, is not a valid prior, or cannot be conditioned.
+    #[error("prior.model {path}: {message}")]
+    Prior {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+    /// `prior.material` is not one of the prior model's materials (or is missing for a model
+    /// with several).
+    #[error("prior.material {}: {} (the model {} knows: {})", .material.as_deref().map_or_else(|| "(not set)".to_owned(), |m| format!("{m:?}")), if .material.is_some() { "unknown material" } else { "required, the model has several materials" }, .path.display(), .known.join(", "))]
+    PriorMaterial {
+        /// The value given, if any.
+        material: Option<String>,
+        /// The model file.
+        path: PathBuf,
+        /// The model's materials.
+        known: Vec<String>,
     },
     /// The FRI socket could not be bound.
     #[error("fri.listen {addr}: {source}")]
@@ -173,6 +193,51 @@ fn spawn<T: Send + 'static>(
         .map_err(|source| DaemonError::Spawn { name, source })
 }
 
+/// A loaded, checked prior: the predictor, its material and the model text (for the recording).
+#[derive(Debug)]
+pub struct LoadedPrior {
+    /// What the classifier thread runs.
+    pub live: classify::LivePrior,
+    /// The material name as the model spells it.
+    pub material: String,
+    /// The model file's text.
+    pub json: String,
+}
+
+/// Loads `[prior]`: reads and validates the model, resolves the material, builds the predictor.
+/// Every error names the file (and the material).
+pub fn load_prior(
+    path: &std::path::Path,
+    material: Option<&str>,
+) -> Result<LoadedPrior, DaemonError> {
+    let err = |message: String| DaemonError::Prior {
+        path: path.to_path_buf(),
+        message,
+    };
+    let json = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+    let model = PriorModel::from_json(&json).map_err(|e| err(e.to_string()))?;
+    let known = model.materials().to_vec();
+    let code = match material {
+        Some(m) => model.material_code(m),
+        None if known.len() == 1 => Some(0),
+        None => None,
+    }
+    .ok_or_else(|| DaemonError::PriorMaterial {
+        material: material.map(str::to_owned),
+        path: path.to_path_buf(),
+        known: known.clone(),
+    })?;
+    let predictor = PriorPredictor::new(&model).map_err(|e| err(e.to_string()))?;
+    Ok(LoadedPrior {
+        live: classify::LivePrior {
+            predictor,
+            material_code: code,
+        },
+        material: known[usize::from(code)].clone(),
+        json,
+    })
+}
+
 impl Daemon {
     /// Starts every thread; returns once the FRI socket and the publisher are bound.
     pub fn start(cfg: Config) -> Result<DaemonHandle, DaemonError> {
@@ -190,6 +255,10 @@ impl Daemon {
                 (Some(model), Some(text))
             }
             None => (None, None),
+        };
+        let prior = match &cfg.prior.model {
+            Some(path) => Some(load_prior(path, cfg.prior.material.as_deref())?),
+            None => None,
         };
         let phases: Vec<String> = model
             .as_ref()
@@ -217,6 +286,9 @@ impl Daemon {
                 path,
                 &cfg,
                 model_json.as_deref(),
+                prior
+                    .as_ref()
+                    .map(|p| (p.material.as_str(), p.json.as_str())),
                 &phases,
             )?),
             None => None,
@@ -224,6 +296,7 @@ impl Daemon {
 
         // 2. Shared state and rings, all allocated here.
         let telemetry = Arc::new(Telemetry::new(rt::reject_names(), model.is_some()));
+        telemetry.set_prior_loaded(prior.is_some());
         let shutdown = Arc::new(AtomicBool::new(false));
         let cap = cfg.rt.ring_capacity;
         let (fri_tx, fri_rx) = rtrb::RingBuffer::new(cap);
@@ -240,13 +313,16 @@ impl Daemon {
         // 3. Helper threads first.
         let record = match (writer, rec_rx) {
             (Some(w), Some(rx)) => {
-                let l = record::RecordLoop::new(
+                let mut l = record::RecordLoop::new(
                     rx,
                     w,
                     phases.clone(),
                     cfg.record.flush_interval,
                     Arc::clone(&telemetry),
                 );
+                if let Some(p) = &prior {
+                    l.set_prior_material(p.material.clone());
+                }
                 Some(spawn("contactd-record", move || l.run())?)
             }
             _ => None,
@@ -269,6 +345,7 @@ impl Daemon {
             classifier,
             Arc::clone(&telemetry),
         );
+        cl.prior = prior.map(|p| p.live);
         // The recorder is not woken per sample: it polls every flush_interval / 10 and the
         // ring holds seconds of samples, which saves a futex wake per cycle.
         cl.publish_notify = Some(publish_notify);

@@ -2,7 +2,8 @@
 //!
 //! Contract: per measurement it writes the wrench, the truth label when the truth slot carries
 //! one, and — when the output is valid — the likelihoods/posteriors and the decision (with the
-//! sample's flags); lost-controller markers, restarts, fallbacks, gaps and ring overflows go to
+//! sample's flags) and, when a prior is loaded and its output is valid, the expected wrench on
+//! `/prior/expected` (`contactd.PriorExpected`); lost-controller markers, restarts, fallbacks, gaps and ring overflows go to
 //! the `/contactd/events` JSON topic. Log times are the receive time on `CLOCK_REALTIME`; the
 //! `stamp` is the controller's own timestamp. The writer is flushed at least every
 //! `record.flush_interval` (≤ 0.5 s) so a crash loses at most that much; the file is finished
@@ -15,7 +16,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
-use contactd_recording::mcap::{SessionWriter, WriterOptions};
+use contactd_recording::mcap::{PriorMsg, SessionWriter, WriterOptions};
 
 use super::sample::{ClassifiedSample, flags};
 use crate::clock;
@@ -30,6 +31,7 @@ pub fn create_writer(
     path: &std::path::Path,
     cfg: &crate::config::Config,
     model_json: Option<&str>,
+    prior: Option<(&str, &str)>,
     phases: &[String],
 ) -> Result<SessionWriter, super::DaemonError> {
     let err = |e: &dyn std::fmt::Display| super::DaemonError::Record {
@@ -69,6 +71,16 @@ pub fn create_writer(
             .map_or_else(|| "none".to_owned(), |p| p.display().to_string()),
     );
     meta.insert("phase_names".to_owned(), phases.join(","));
+    meta.insert(
+        "prior".to_owned(),
+        cfg.prior
+            .model
+            .as_ref()
+            .map_or_else(|| "none".to_owned(), |p| p.display().to_string()),
+    );
+    if let Some((material, _)) = prior {
+        meta.insert("prior_material".to_owned(), material.to_owned());
+    }
     w.metadata("contactd_session", &meta).map_err(|e| err(&e))?;
     if cfg.record.attach_config
         && let Some(text) = &cfg.source_text
@@ -80,6 +92,12 @@ pub fn create_writer(
         && let Some(json) = model_json
     {
         w.attach("model.json", "application/json", json.as_bytes())
+            .map_err(|e| err(&e))?;
+    }
+    if cfg.record.attach_model
+        && let Some((_, json)) = prior
+    {
+        w.attach("prior.json", "application/json", json.as_bytes())
             .map_err(|e| err(&e))?;
     }
     Ok(w)
@@ -107,6 +125,7 @@ pub struct RecordLoop {
     first_error: Option<String>,
     samples: u64,
     had_model: bool,
+    prior_material: String,
 }
 
 impl RecordLoop {
@@ -128,7 +147,13 @@ impl RecordLoop {
             first_error: None,
             samples: 0,
             had_model,
+            prior_material: String::new(),
         }
+    }
+
+    /// The material name written into each `/prior/expected` message.
+    pub fn set_prior_material(&mut self, material: String) {
+        self.prior_material = material;
     }
 
     fn note<E: std::fmt::Display>(&mut self, r: Result<(), E>) {
@@ -217,6 +242,20 @@ impl RecordLoop {
                 confidence,
                 c.flags,
             );
+            self.note(r);
+        }
+        if let Some(p) = c.prior.as_ref().filter(|p| p.valid) {
+            let msg = PriorMsg {
+                material: &self.prior_material,
+                time_since_contact_s: p.time_since_contact_s,
+                onset: p.onset,
+                beyond_horizon: p.beyond_horizon,
+                expected_wrench: p.expected_wrench,
+                expected_std: p.expected_std,
+                filtered_wrench: p.filtered_wrench,
+                deviation: p.deviation,
+            };
+            let r = self.writer.write_prior(log_ns, stamp_ns, &msg);
             self.note(r);
         }
         self.samples += 1;

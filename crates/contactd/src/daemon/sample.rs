@@ -3,10 +3,11 @@
 //! Both are `Copy` and fixed-size, so pushing them through `rtrb` never allocates. A
 //! [`WrenchSample`] is what the real-time thread knows right after answering a measurement; a
 //! [`ClassifiedSample`] is that plus the classifier's output, as the publisher and recorder see
-//! it. Flags (see [`flags`]) are bit sets that travel unchanged onto the subscriber wire.
+//! it (plus the behaviour prior's output when a prior is loaded). Flags (see [`flags`]) are bit sets that travel unchanged onto the subscriber wire.
 
 use contactd_classifier::Output;
 use contactd_fri::wire::{FriQuality, FriState};
+use contactd_prior::PriorOutput;
 
 /// Per-sample flag bits (shared by [`WrenchSample::flags`] and [`ClassifiedSample::flags`]).
 pub mod flags {
@@ -65,6 +66,10 @@ pub struct ClassifiedSample {
     pub output: Output,
     /// [`flags`] bits (the sample's flags plus the classifier's).
     pub flags: u32,
+    /// The behaviour prior's output; `None` when no prior is loaded. `valid == false` for
+    /// samples the prior did not use (gap-filled, lost-controller markers, invalid wrench) and
+    /// out of contact.
+    pub prior: Option<PriorOutput>,
     /// `CLOCK_MONOTONIC` when classification finished (ns).
     pub classified_mono_ns: u64,
 }

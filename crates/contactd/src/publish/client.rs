@@ -468,7 +468,7 @@ impl Subscriber {
                 continue;
             };
             match pkt.kind() {
-                Kind::Sample => match SampleRepr::parse(d) {
+                Kind::Sample | Kind::SamplePrior => match SampleRepr::parse(d) {
                     Ok(s) => return Ok(Some(Message::Sample(s))),
                     Err(_) => self.malformed += 1,
                 },

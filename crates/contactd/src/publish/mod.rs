@@ -47,7 +47,10 @@ pub use protocol::{Encoding, SampleRepr};
 use crate::clock;
 use crate::daemon::sample::ClassifiedSample;
 use control::{Control, ControlConfig, Outcome};
-use protocol::{ACK_MAX_LEN, MAX_PHASES, MalformedKind, NO_DECISION, NakReason, SAMPLE_LEN};
+use protocol::{
+    ACK_MAX_LEN, MAX_PHASES, MalformedKind, NO_DECISION, NakReason, PriorRepr, SAMPLE_LEN,
+    SAMPLE_PRIOR_LEN, prior_flags,
+};
 use protocol::{WireQuality, WireState};
 
 /// Largest UDP payload; control datagrams up to this are read whole.
@@ -306,8 +309,37 @@ fn wire_quality(q: FriQuality) -> WireQuality {
     }
 }
 
+/// The wire form of the prior's output: values only when valid (NaN otherwise), time since
+/// contact only in contact.
+pub fn prior_to_wire(p: &contactd_prior::PriorOutput) -> PriorRepr {
+    let mut f = 0;
+    for (on, bit) in [
+        (p.valid, prior_flags::VALID),
+        (p.in_contact, prior_flags::IN_CONTACT),
+        (p.onset, prior_flags::ONSET),
+        (p.beyond_horizon, prior_flags::BEYOND_HORIZON),
+    ] {
+        if on {
+            f |= bit;
+        }
+    }
+    let v = |x: f64| if p.valid { x as f32 } else { f32::NAN };
+    PriorRepr {
+        flags: f,
+        expected_wrench: p.expected_wrench.map(v),
+        expected_std: p.expected_std.map(v),
+        deviation: v(p.deviation),
+        time_since_contact_s: if p.in_contact {
+            p.time_since_contact_s as f32
+        } else {
+            0.0
+        },
+    }
+}
+
 /// The wire form of a classified sample. Decisions outside the phases (or of an invalid
-/// output) become [`NO_DECISION`]; slots past `n_phases` are zero.
+/// output) become [`NO_DECISION`]; slots past `n_phases` are zero; `prior` is set when the
+/// daemon has a prior loaded.
 pub fn to_wire(c: &ClassifiedSample) -> SampleRepr {
     let o = &c.output;
     let n = (o.n_phases as usize).min(MAX_PHASES);
@@ -342,6 +374,7 @@ pub fn to_wire(c: &ClassifiedSample) -> SampleRepr {
         log_likelihood: copy(&o.log_likelihood),
         posterior: copy(&o.posterior),
         posterior_filtered: copy(&o.posterior_filtered),
+        prior: c.prior.as_ref().map(prior_to_wire),
     }
 }
 
@@ -521,7 +554,10 @@ impl Publisher {
             status,
             statics,
             shared: shared.clone(),
-            bin: [0u8; SAMPLE_LEN],
+            bin: Bins {
+                v1: [0u8; SAMPLE_LEN],
+                prior: [0u8; SAMPLE_PRIOR_LEN],
+            },
             json: Vec::with_capacity(2048),
             lat: Vec::with_capacity(4096),
         };
@@ -548,7 +584,7 @@ struct Task {
     status: Arc<dyn Fn() -> serde_json::Value + Send + Sync>,
     statics: Vec<Static>,
     shared: Arc<Shared>,
-    bin: [u8; SAMPLE_LEN],
+    bin: Bins,
     json: Vec<u8>,
     /// Latencies of the current drain, recorded under one histogram lock.
     lat: Vec<u64>,
@@ -775,18 +811,25 @@ impl Tally {
     }
 }
 
+/// The reused buffers of the two binary encodings.
+struct Bins {
+    v1: [u8; SAMPLE_LEN],
+    prior: [u8; SAMPLE_PRIOR_LEN],
+}
+
 fn encode(
     s: &SampleRepr,
     e: Encoding,
     encoded: &mut [bool; Encoding::COUNT],
-    bin: &mut [u8; SAMPLE_LEN],
+    bin: &mut Bins,
     json: &mut Vec<u8>,
     phases: &[String],
 ) {
     if !encoded[e.index()] {
         encoded[e.index()] = true;
         match e {
-            Encoding::Binary => s.emit(bin),
+            Encoding::Binary => s.emit(&mut bin.v1),
+            Encoding::BinaryPrior => s.emit_prior(&mut bin.prior),
             Encoding::Json => {
                 json.clear();
                 s.write_json(phases, json);
@@ -795,9 +838,10 @@ fn encode(
     }
 }
 
-fn payload<'a>(e: Encoding, bin: &'a [u8; SAMPLE_LEN], json: &'a [u8]) -> &'a [u8] {
+fn payload<'a>(e: Encoding, bin: &'a Bins, json: &'a [u8]) -> &'a [u8] {
     match e {
-        Encoding::Binary => bin,
+        Encoding::Binary => &bin.v1,
+        Encoding::BinaryPrior => &bin.prior,
         Encoding::Json => json,
     }
 }

@@ -5,8 +5,13 @@
 //! - Every parser takes any byte slice and returns a typed error naming the field, its offset
 //!   and the offending value; no parser panics (pinned by proptests).
 //! - Every emitter writes into the caller's buffer and never allocates
-//!   ([`SampleRepr::emit`] needs exactly [`SAMPLE_LEN`] bytes; the control emitters say how
-//!   many bytes they need and return the length written).
+//!   ([`SampleRepr::emit`] needs exactly [`SAMPLE_LEN`] bytes, [`SampleRepr::emit_prior`]
+//!   exactly [`SAMPLE_PRIOR_LEN`]; the control emitters say how many bytes they need and
+//!   return the length written).
+//! - The behaviour prior travels only where a client asked for it: SUBSCRIBE encoding 2 selects
+//!   kind `0x11` SAMPLE_PRIOR (the v1 SAMPLE layout + a 64-byte prior block), and JSON samples
+//!   carry a `"prior"` object when the daemon has a prior loaded (v1 JSON readers ignore unknown
+//!   keys). v1 binary subscribers see exactly the bytes they always did.
 //!   The JSON writer appends to a caller-owned `Vec`, so it allocates only while that `Vec`
 //!   grows to its working size.
 //! - Multi-byte integers and floats are little-endian.
@@ -101,6 +106,14 @@ mod field {
     pub(super) const LOG_LIKELIHOOD: Range<usize> = 64..128;
     pub(super) const POSTERIOR: Range<usize> = 128..192;
     pub(super) const POSTERIOR_FILTERED: Range<usize> = 192..256;
+
+    // SAMPLE_PRIOR: the SAMPLE body, then the prior block.
+    pub(super) const PRIOR_EXPECTED_WRENCH: Range<usize> = 256..280;
+    pub(super) const PRIOR_EXPECTED_STD: Range<usize> = 280..304;
+    pub(super) const PRIOR_DEVIATION: Range<usize> = 304..308;
+    pub(super) const PRIOR_TIME_SINCE_CONTACT: Range<usize> = 308..312;
+    pub(super) const PRIOR_FLAGS: Range<usize> = 312..316;
+    pub(super) const PRIOR_RESERVED: Range<usize> = 316..320;
 }
 
 /// Size of a RENEW/UNSUBSCRIBE body before padding.
@@ -113,6 +126,9 @@ pub const ACK_MIN_LEN: usize = field::ACK_NAMES;
 pub const ACK_MAX_LEN: usize = field::ACK_NAMES + MAX_PHASES * (1 + MAX_PHASE_NAME_LEN);
 /// Size of every binary SAMPLE datagram.
 pub const SAMPLE_LEN: usize = field::POSTERIOR_FILTERED.end;
+/// Size of every SAMPLE_PRIOR datagram (encoding 2): the SAMPLE plus the 64-byte prior block.
+pub const SAMPLE_PRIOR_LEN: usize = field::PRIOR_RESERVED.end;
+const _: () = assert!(SAMPLE_PRIOR_LEN == SAMPLE_LEN + 64);
 /// Offset at which a STATUS_REPLY's JSON text starts.
 pub const STATUS_REPLY_HEADER_LEN: usize = field::CONTROL_HEADER_END;
 
@@ -158,6 +174,37 @@ pub mod flags {
     }
 }
 
+/// Bits of the prior block's `prior_flags` (SAMPLE_PRIOR offset 312; JSON `prior.flags`).
+pub mod prior_flags {
+    /// The expected wrench, its std and the deviation hold a prediction.
+    pub const VALID: u32 = 1;
+    /// The prior's onset detector considers the tool in contact.
+    pub const IN_CONTACT: u32 = 2;
+    /// Contact began with this sample.
+    pub const ONSET: u32 = 4;
+    /// Past the longest training contact of the material: the prior extrapolates.
+    pub const BEYOND_HORIZON: u32 = 8;
+    /// The daemon has no prior loaded (the block carries no information).
+    pub const NO_PRIOR: u32 = 16;
+
+    /// Every defined bit with its name, in bit order.
+    pub const NAMES: [(u32, &str); 5] = [
+        (VALID, "valid"),
+        (IN_CONTACT, "in_contact"),
+        (ONSET, "onset"),
+        (BEYOND_HORIZON, "beyond_horizon"),
+        (NO_PRIOR, "no_prior"),
+    ];
+
+    /// The names of the bits set in `bits` (unknown bits are left out).
+    pub fn names(bits: u32) -> impl Iterator<Item = &'static str> {
+        NAMES
+            .iter()
+            .filter(move |(b, _)| bits & b != 0)
+            .map(|(_, n)| *n)
+    }
+}
+
 /// Message kinds (byte 5 of every datagram).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kind {
@@ -171,6 +218,8 @@ pub enum Kind {
     Status,
     /// Daemon → client: a binary per-sample message.
     Sample,
+    /// Daemon → client: a binary per-sample message with the prior block (encoding 2).
+    SamplePrior,
     /// Daemon → client: a request was accepted.
     Ack,
     /// Daemon → client: a request was refused.
@@ -189,6 +238,7 @@ impl From<u8> for Kind {
             0x03 => Kind::Unsubscribe,
             0x04 => Kind::Status,
             0x10 => Kind::Sample,
+            0x11 => Kind::SamplePrior,
             0x81 => Kind::Ack,
             0x82 => Kind::Nak,
             0x84 => Kind::StatusReply,
@@ -205,6 +255,7 @@ impl From<Kind> for u8 {
             Kind::Unsubscribe => 0x03,
             Kind::Status => 0x04,
             Kind::Sample => 0x10,
+            Kind::SamplePrior => 0x11,
             Kind::Ack => 0x81,
             Kind::Nak => 0x82,
             Kind::StatusReply => 0x84,
@@ -225,23 +276,26 @@ impl Kind {
 #[derive(
     Clone, Copy, Debug, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
 )]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "snake_case")]
 pub enum Encoding {
     /// Fixed-layout little-endian [`SAMPLE_LEN`]-byte datagrams.
     #[default]
     Binary,
-    /// One JSON object per datagram.
+    /// One JSON object per datagram (with a `"prior"` object when a prior is loaded).
     Json,
+    /// Fixed-layout [`SAMPLE_PRIOR_LEN`]-byte datagrams: the binary SAMPLE plus the prior block.
+    BinaryPrior,
 }
 
 impl Encoding {
     /// Number of encodings (for per-encoding buffers).
-    pub const COUNT: usize = 2;
+    pub const COUNT: usize = 3;
     /// Index of this encoding in per-encoding arrays.
     pub fn index(self) -> usize {
         match self {
             Encoding::Binary => 0,
             Encoding::Json => 1,
+            Encoding::BinaryPrior => 2,
         }
     }
     /// The wire code.
@@ -253,6 +307,7 @@ impl Encoding {
         match v {
             0 => Some(Encoding::Binary),
             1 => Some(Encoding::Json),
+            2 => Some(Encoding::BinaryPrior),
             _ => None,
         }
     }
@@ -263,6 +318,7 @@ impl fmt::Display for Encoding {
         f.write_str(match self {
             Encoding::Binary => "binary",
             Encoding::Json => "json",
+            Encoding::BinaryPrior => "binary_prior",
         })
     }
 }
@@ -1228,6 +1284,105 @@ pub fn parse_status_reply(buf: &[u8]) -> Result<(u32, &str), ParseError> {
     Ok((le_u32(&buf[field::REQUEST_ID]), text))
 }
 
+/// The behaviour prior's output for one sample, as SAMPLE_PRIOR and JSON carry it.
+///
+/// Values are `f32` on the wire (the wrench itself arrives as `f32` over FRI). When
+/// [`prior_flags::VALID`] is not set, `expected_wrench`, `expected_std` and `deviation` are NaN
+/// (JSON `null`); `time_since_contact_s` is 0 out of contact.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PriorRepr {
+    /// [`prior_flags`] bits.
+    pub flags: u32,
+    /// GMR conditional mean of the wrench, Fx Fy Fz (N) Tx Ty Tz (N m).
+    pub expected_wrench: [f32; 6],
+    /// Square root of the conditional covariance's diagonal.
+    pub expected_std: [f32; 6],
+    /// Mahalanobis distance of the EMA-filtered measured wrench (about √6 on nominal data).
+    pub deviation: f32,
+    /// Seconds since the prior's contact onset.
+    pub time_since_contact_s: f32,
+}
+
+impl Default for PriorRepr {
+    fn default() -> Self {
+        PriorRepr::none()
+    }
+}
+
+impl PriorRepr {
+    /// The block of a daemon without a prior ([`prior_flags::NO_PRIOR`], NaN values).
+    pub fn none() -> PriorRepr {
+        PriorRepr {
+            flags: prior_flags::NO_PRIOR,
+            expected_wrench: [f32::NAN; 6],
+            expected_std: [f32::NAN; 6],
+            deviation: f32::NAN,
+            time_since_contact_s: 0.0,
+        }
+    }
+    /// [`prior_flags::VALID`].
+    pub fn valid(&self) -> bool {
+        self.flags & prior_flags::VALID != 0
+    }
+    /// [`prior_flags::IN_CONTACT`].
+    pub fn in_contact(&self) -> bool {
+        self.flags & prior_flags::IN_CONTACT != 0
+    }
+    /// [`prior_flags::ONSET`].
+    pub fn onset(&self) -> bool {
+        self.flags & prior_flags::ONSET != 0
+    }
+    /// [`prior_flags::BEYOND_HORIZON`].
+    pub fn beyond_horizon(&self) -> bool {
+        self.flags & prior_flags::BEYOND_HORIZON != 0
+    }
+    /// Bit-exact equality (NaN payloads included), for round-trip checks.
+    pub fn same_bits(&self, other: &PriorRepr) -> bool {
+        let eq = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        self.flags == other.flags
+            && eq(&self.expected_wrench, &other.expected_wrench)
+            && eq(&self.expected_std, &other.expected_std)
+            && self.deviation.to_bits() == other.deviation.to_bits()
+            && self.time_since_contact_s.to_bits() == other.time_since_contact_s.to_bits()
+    }
+
+    fn parse_block(buf: &[u8]) -> PriorRepr {
+        PriorRepr {
+            flags: le_u32(&buf[field::PRIOR_FLAGS]),
+            expected_wrench: le_f32x6(&buf[field::PRIOR_EXPECTED_WRENCH]),
+            expected_std: le_f32x6(&buf[field::PRIOR_EXPECTED_STD]),
+            deviation: f32::from_bits(le_u32(&buf[field::PRIOR_DEVIATION])),
+            time_since_contact_s: f32::from_bits(le_u32(&buf[field::PRIOR_TIME_SINCE_CONTACT])),
+        }
+    }
+
+    fn emit_block(&self, buf: &mut [u8; SAMPLE_PRIOR_LEN]) {
+        put_f32x6(
+            &mut buf[field::PRIOR_EXPECTED_WRENCH],
+            &self.expected_wrench,
+        );
+        put_f32x6(&mut buf[field::PRIOR_EXPECTED_STD], &self.expected_std);
+        buf[field::PRIOR_DEVIATION].copy_from_slice(&self.deviation.to_le_bytes());
+        buf[field::PRIOR_TIME_SINCE_CONTACT]
+            .copy_from_slice(&self.time_since_contact_s.to_le_bytes());
+        buf[field::PRIOR_FLAGS].copy_from_slice(&self.flags.to_le_bytes());
+        buf[field::PRIOR_RESERVED].fill(0);
+    }
+}
+
+fn le_f32x6(b: &[u8]) -> [f32; 6] {
+    let mut out = [0.0; 6];
+    for (o, c) in out.iter_mut().zip(b.chunks_exact(4)) {
+        *o = f32::from_bits(le_u32(c));
+    }
+    out
+}
+fn put_f32x6(b: &mut [u8], v: &[f32; 6]) {
+    for (c, x) in b.chunks_exact_mut(4).zip(v) {
+        c.copy_from_slice(&x.to_le_bytes());
+    }
+}
+
 /// One classified sample, as every subscriber receives it.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct SampleRepr {
@@ -1267,6 +1422,10 @@ pub struct SampleRepr {
     pub posterior: [f64; MAX_PHASES],
     /// Per-phase posterior (temporally filtered).
     pub posterior_filtered: [f64; MAX_PHASES],
+    /// The behaviour prior's block: `Some` from a SAMPLE_PRIOR, or from JSON when the daemon
+    /// has a prior loaded; `None` from a v1 SAMPLE. The publisher sets it when a prior is
+    /// loaded; [`SampleRepr::emit`] ignores it.
+    pub prior: Option<PriorRepr>,
 }
 
 impl SampleRepr {
@@ -1279,29 +1438,35 @@ impl SampleRepr {
         label(self.decision_filtered, self.n_phases)
     }
 
-    /// Parses a binary SAMPLE datagram.
+    /// Parses a binary SAMPLE (`0x10`) or SAMPLE_PRIOR (`0x11`) datagram; the latter fills
+    /// [`SampleRepr::prior`].
     ///
     /// # Errors
-    /// [`ParseError`] for a bad header, a length other than [`SAMPLE_LEN`], more than
-    /// [`MAX_PHASES`] phases, or a decision outside the phases.
+    /// [`ParseError`] for a bad header, a length other than [`SAMPLE_LEN`] /
+    /// [`SAMPLE_PRIOR_LEN`], more than [`MAX_PHASES`] phases, or a decision outside the phases.
     pub fn parse(buf: &[u8]) -> Result<SampleRepr, ParseError> {
         let pkt = Packet::new_checked(buf)?;
         if pkt.version() != VERSION {
             return Err(ParseError::Version { got: pkt.version() });
         }
-        if pkt.kind() != Kind::Sample {
-            return Err(ParseError::Kind {
-                got: pkt.kind().into(),
-                expected: "SAMPLE",
-            });
-        }
-        if buf.len() != SAMPLE_LEN {
+        let (what, len) = match pkt.kind() {
+            Kind::Sample => ("SAMPLE", SAMPLE_LEN),
+            Kind::SamplePrior => ("SAMPLE_PRIOR", SAMPLE_PRIOR_LEN),
+            other => {
+                return Err(ParseError::Kind {
+                    got: other.into(),
+                    expected: "SAMPLE or SAMPLE_PRIOR",
+                });
+            }
+        };
+        if buf.len() != len {
             return Err(ParseError::Truncated {
-                what: "SAMPLE",
-                expected: SAMPLE_LEN,
+                what,
+                expected: len,
                 got: buf.len(),
             });
         }
+        let prior = (len == SAMPLE_PRIOR_LEN).then(|| PriorRepr::parse_block(buf));
         let n_phases = buf[field::N_PHASES];
         if n_phases as usize > MAX_PHASES {
             return Err(ParseError::Field {
@@ -1354,14 +1519,28 @@ impl SampleRepr {
             log_likelihood: le_f64s(&buf[field::LOG_LIKELIHOOD]),
             posterior: le_f64s(&buf[field::POSTERIOR]),
             posterior_filtered: le_f64s(&buf[field::POSTERIOR_FILTERED]),
+            prior,
         })
     }
 
     /// Writes the binary SAMPLE datagram; every byte of `buf` is written. Never allocates.
-    /// `n_phases` above [`MAX_PHASES`] is written as [`MAX_PHASES`].
+    /// `n_phases` above [`MAX_PHASES`] is written as [`MAX_PHASES`]; `prior` is not sent.
     pub fn emit(&self, buf: &mut [u8; SAMPLE_LEN]) {
-        let mut pkt = Packet::new_unchecked(&mut buf[..]);
-        pkt.set_prefix(Kind::Sample);
+        self.emit_body(&mut buf[..], Kind::Sample);
+    }
+
+    /// Writes the SAMPLE_PRIOR datagram (encoding 2): the SAMPLE layout under kind `0x11`, then
+    /// the prior block ([`PriorRepr::none`] when `prior` is `None`). Every byte of `buf` is
+    /// written. Never allocates.
+    pub fn emit_prior(&self, buf: &mut [u8; SAMPLE_PRIOR_LEN]) {
+        self.emit_body(&mut buf[..], Kind::SamplePrior);
+        self.prior.unwrap_or_else(PriorRepr::none).emit_block(buf);
+    }
+
+    /// The first [`SAMPLE_LEN`] bytes of either binary sample (`buf` is at least that long).
+    fn emit_body(&self, buf: &mut [u8], kind: Kind) {
+        let mut pkt = Packet::new_unchecked(&mut *buf);
+        pkt.set_prefix(kind);
         buf[field::SEQ].copy_from_slice(&self.seq.to_le_bytes());
         buf[field::RECV_REALTIME_NS].copy_from_slice(&self.recv_realtime_ns.to_le_bytes());
         buf[field::FRI_TIMESTAMP].copy_from_slice(&self.fri_timestamp.to_le_bytes());
@@ -1425,6 +1604,18 @@ impl SampleRepr {
             log_likelihood: &self.log_likelihood[..n],
             posterior: &self.posterior[..n],
             posterior_filtered: &self.posterior_filtered[..n],
+            prior: self.prior.as_ref().map(|p| JsonPriorOut {
+                flags: p.flags,
+                flag_names: PriorFlagNames(p.flags),
+                valid: p.valid(),
+                in_contact: p.in_contact(),
+                onset: p.onset(),
+                beyond_horizon: p.beyond_horizon(),
+                time_since_contact_s: p.time_since_contact_s,
+                expected_wrench: p.expected_wrench,
+                expected_std: p.expected_std,
+                deviation: p.deviation,
+            }),
         };
         // Writing into a Vec cannot fail and every field serialises.
         let _ = serde_json::to_writer(&mut *out, &json);
@@ -1496,6 +1687,16 @@ impl SampleRepr {
             log_likelihood: arr(&j.log_likelihood),
             posterior: arr(&j.posterior),
             posterior_filtered: arr(&j.posterior_filtered),
+            prior: j.prior.map(|p| {
+                let v = |x: Option<f32>| x.unwrap_or(f32::NAN);
+                PriorRepr {
+                    flags: p.flags,
+                    expected_wrench: p.expected_wrench.map(v),
+                    expected_std: p.expected_std.map(v),
+                    deviation: v(p.deviation),
+                    time_since_contact_s: v(p.time_since_contact_s),
+                }
+            }),
         })
     }
 }
@@ -1535,6 +1736,38 @@ impl serde::Serialize for FlagNames {
     }
 }
 
+/// Serialises the set prior flag names as a JSON array without allocating.
+struct PriorFlagNames(u32);
+
+impl serde::Serialize for PriorFlagNames {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(prior_flags::names(self.0))
+    }
+}
+
+#[derive(serde::Serialize)]
+struct JsonPriorOut {
+    flags: u32,
+    flag_names: PriorFlagNames,
+    valid: bool,
+    in_contact: bool,
+    onset: bool,
+    beyond_horizon: bool,
+    time_since_contact_s: f32,
+    expected_wrench: [f32; 6],
+    expected_std: [f32; 6],
+    deviation: f32,
+}
+
+#[derive(serde::Deserialize)]
+struct JsonPriorIn {
+    flags: u32,
+    time_since_contact_s: Option<f32>,
+    expected_wrench: [Option<f32>; 6],
+    expected_std: [Option<f32>; 6],
+    deviation: Option<f32>,
+}
+
 #[derive(serde::Serialize)]
 struct JsonSampleOut<'a> {
     v: u8,
@@ -1563,6 +1796,8 @@ struct JsonSampleOut<'a> {
     log_likelihood: &'a [f64],
     posterior: &'a [f64],
     posterior_filtered: &'a [f64],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    prior: Option<JsonPriorOut>,
 }
 
 #[derive(serde::Deserialize)]
@@ -1587,6 +1822,8 @@ struct JsonSampleIn {
     log_likelihood: Vec<Option<f64>>,
     posterior: Vec<Option<f64>>,
     posterior_filtered: Vec<Option<f64>>,
+    #[serde(default)]
+    prior: Option<JsonPriorIn>,
 }
 
 #[cfg(test)]
@@ -1614,12 +1851,24 @@ mod tests {
             log_likelihood: [-1.0, -2.0, -0.5, -7.0, -9.0, 0.0, 0.0, 0.0],
             posterior: [0.1, 0.2, 0.6, 0.05, 0.05, 0.0, 0.0, 0.0],
             posterior_filtered: [0.1, 0.7, 0.1, 0.05, 0.05, 0.0, 0.0, 0.0],
+            prior: None,
+        }
+    }
+
+    fn prior() -> PriorRepr {
+        PriorRepr {
+            flags: prior_flags::VALID | prior_flags::IN_CONTACT | prior_flags::BEYOND_HORIZON,
+            expected_wrench: [-1.5, 0.25, 8.75, 0.0, 0.125, -0.5],
+            expected_std: [0.5, 0.5, 1.25, 0.01, 0.02, 0.03],
+            deviation: 2.5,
+            time_since_contact_s: 61.5,
         }
     }
 
     #[test]
     fn layout_lengths_are_derived_from_fields() {
         assert_eq!(SAMPLE_LEN, 256);
+        assert_eq!(SAMPLE_PRIOR_LEN, 320);
         assert_eq!(NAK_LEN, 20);
         assert_eq!(ACK_MIN_LEN, 28);
         assert_eq!(ACK_MAX_LEN, 420);
@@ -1645,6 +1894,118 @@ mod tests {
         let mut zero = [0u8; SAMPLE_LEN];
         sample().emit(&mut zero);
         assert_eq!(buf, zero);
+    }
+
+    #[test]
+    fn sample_prior_bytes_at_documented_offsets() {
+        let mut s = sample();
+        s.prior = Some(prior());
+        let mut buf = [0xAAu8; SAMPLE_PRIOR_LEN];
+        s.emit_prior(&mut buf);
+        // The prefix names kind 0x11; bytes 8..256 are exactly the v1 SAMPLE body.
+        assert_eq!(&buf[0..8], b"CDSP\x01\x11\x00\x00");
+        let mut v1 = [0u8; SAMPLE_LEN];
+        s.emit(&mut v1);
+        assert_eq!(&buf[8..256], &v1[8..]);
+        assert_eq!(&v1[0..8], b"CDSP\x01\x10\x00\x00", "v1 bytes are unchanged");
+        let f = |x: f32| x.to_le_bytes();
+        assert_eq!(&buf[256..260], &f(-1.5));
+        assert_eq!(&buf[264..268], &f(8.75));
+        assert_eq!(&buf[276..280], &f(-0.5));
+        assert_eq!(&buf[280..284], &f(0.5));
+        assert_eq!(&buf[288..292], &f(1.25));
+        assert_eq!(&buf[300..304], &f(0.03));
+        assert_eq!(&buf[304..308], &f(2.5));
+        assert_eq!(&buf[308..312], &f(61.5));
+        assert_eq!(&buf[312..316], &[11, 0, 0, 0]);
+        assert_eq!(&buf[316..320], &[0, 0, 0, 0]);
+        // Every byte written.
+        let mut zero = [0u8; SAMPLE_PRIOR_LEN];
+        s.emit_prior(&mut zero);
+        assert_eq!(buf, zero);
+        let back = SampleRepr::parse(&buf).unwrap();
+        assert!(back.prior.unwrap().same_bits(&prior()));
+        assert_eq!(
+            SampleRepr {
+                prior: None,
+                ..back
+            },
+            sample()
+        );
+        // A v1 SAMPLE parses without a prior.
+        assert_eq!(SampleRepr::parse(&v1).unwrap().prior, None);
+        // Without a prior the block says so and carries NaN.
+        let mut none = [0u8; SAMPLE_PRIOR_LEN];
+        sample().emit_prior(&mut none);
+        assert_eq!(&none[312..316], &[16, 0, 0, 0]);
+        let p = SampleRepr::parse(&none).unwrap().prior.unwrap();
+        assert!(!p.valid() && p.deviation.is_nan() && p.expected_wrench.iter().all(|v| v.is_nan()));
+        // Lengths are exact per kind.
+        assert!(matches!(
+            SampleRepr::parse(&buf[..SAMPLE_LEN]),
+            Err(ParseError::Truncated {
+                what: "SAMPLE_PRIOR",
+                expected: 320,
+                got: 256
+            })
+        ));
+        let mut long = [0u8; SAMPLE_PRIOR_LEN];
+        long[..SAMPLE_LEN].copy_from_slice(&v1);
+        assert!(matches!(
+            SampleRepr::parse(&long),
+            Err(ParseError::Truncated { what: "SAMPLE", .. })
+        ));
+        // Unknown prior flag bits and reserved bytes are ignored on reception.
+        let mut b = buf;
+        b[315] = 0x80;
+        b[319] = 7;
+        assert_eq!(
+            SampleRepr::parse(&b).unwrap().prior.unwrap().flags,
+            11 | 0x8000_0000
+        );
+    }
+
+    #[test]
+    fn json_carries_the_prior_only_when_there_is_one() {
+        let phases: Vec<String> = vec!["a".into(); 5];
+        let mut out = Vec::new();
+        sample().write_json(&phases, &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert!(
+            v.get("prior").is_none(),
+            "v1 JSON unchanged without a prior"
+        );
+        let mut s = sample();
+        s.prior = Some(prior());
+        out.clear();
+        s.write_json(&phases, &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let p = &v["prior"];
+        assert_eq!(p["flags"], 11);
+        assert_eq!(p["flag_names"][2], "beyond_horizon");
+        assert_eq!(p["valid"], true);
+        assert_eq!(p["onset"], false);
+        assert_eq!(p["expected_wrench"][2], 8.75);
+        assert_eq!(p["expected_std"][2], 1.25);
+        assert_eq!(p["deviation"], 2.5);
+        assert_eq!(p["time_since_contact_s"], 61.5);
+        let back = SampleRepr::from_json(&out).unwrap();
+        assert!(back.prior.unwrap().same_bits(&prior()));
+        // Invalid: values are null and read back as NaN.
+        s.prior = Some(PriorRepr::none());
+        out.clear();
+        s.write_json(&phases, &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert!(v["prior"]["deviation"].is_null());
+        assert!(v["prior"]["expected_wrench"][0].is_null());
+        let back = SampleRepr::from_json(&out).unwrap().prior.unwrap();
+        assert!(back.same_bits(&PriorRepr::none()));
+        // A malformed prior object is an error, not a silent None.
+        let bad = String::from_utf8(out.clone()).unwrap().replace(
+            "\"expected_std\":[null,null,null,null,null,null]",
+            "\"expected_std\":[1]",
+        );
+        assert!(SampleRepr::from_json(bad.as_bytes()).is_err());
     }
 
     #[test]
@@ -1962,7 +2323,24 @@ mod tests {
                     log_likelihood: ll2,
                     posterior: p2,
                     posterior_filtered: p2,
+                    prior: None,
                 }
+            })
+    }
+
+    fn arb_prior() -> impl Strategy<Value = PriorRepr> {
+        (
+            any::<u32>(),
+            proptest::array::uniform6(any::<f32>()),
+            proptest::array::uniform6(any::<f32>()),
+            any::<(f32, f32)>(),
+        )
+            .prop_map(|(flags, w, s, (d, t))| PriorRepr {
+                flags,
+                expected_wrench: w,
+                expected_std: s,
+                deviation: d,
+                time_since_contact_s: t,
             })
     }
 
@@ -2015,7 +2393,36 @@ mod tests {
         }
 
         #[test]
-        fn subscribe_round_trips(id in any::<u32>(), enc in proptest::option::of(0u8..2),
+        fn sample_prior_round_trips(mut s in arb_sample(), p in proptest::option::of(arb_prior())) {
+            s.prior = p;
+            let mut buf = [0u8; SAMPLE_PRIOR_LEN];
+            s.emit_prior(&mut buf);
+            let back = SampleRepr::parse(&buf).unwrap();
+            let want = p.unwrap_or_else(PriorRepr::none);
+            prop_assert!(back.prior.unwrap().same_bits(&want));
+            prop_assert_eq!(SampleRepr { prior: None, ..back }, SampleRepr { prior: None, ..s });
+            // JSON: flags exact, finite values exact (f32 through JSON), non-finite -> NaN.
+            let mut out = Vec::new();
+            s.write_json(&[], &mut out);
+            let j = SampleRepr::from_json(&out).unwrap();
+            match (p, j.prior) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    prop_assert_eq!(a.flags, b.flags);
+                    let same = |x: f32, y: f32| if x.is_finite() { x == y } else { y.is_nan() };
+                    for k in 0..6 {
+                        prop_assert!(same(a.expected_wrench[k], b.expected_wrench[k]));
+                        prop_assert!(same(a.expected_std[k], b.expected_std[k]));
+                    }
+                    prop_assert!(same(a.deviation, b.deviation));
+                    prop_assert!(same(a.time_since_contact_s, b.time_since_contact_s));
+                }
+                (a, b) => prop_assert!(false, "prior {:?} came back as {:?}", a, b),
+            }
+        }
+
+        #[test]
+        fn subscribe_round_trips(id in any::<u32>(), enc in proptest::option::of(0u8..3),
                                  dec in any::<u16>(), lease in any::<u32>(), pad in 0usize..1400) {
             let r = Request { request_id: id, body: RequestBody::Subscribe(SubscribeRepr {
                 encoding: enc.and_then(Encoding::from_code), filter: 0, decimation: dec, lease_ms: lease }) };
