@@ -1,8 +1,9 @@
 //! `contactd demo` end to end, in process: a short held-out run replayed 10× faster with a
-//! model, recorded; the demo must finish cleanly and leave a complete recording.
+//! model and the bundled behaviour prior, recorded; the demo must finish cleanly and leave a
+//! complete recording (with `/prior/expected` for every sample the prior predicted).
 
 use contactd::cli::demo::{Args, run, run_demo};
-use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_WRENCH, read_mcap};
+use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_PRIOR, TOPIC_WRENCH, read_mcap};
 use contactd_tests::*;
 
 #[test]
@@ -10,13 +11,17 @@ fn demo_replays_classifies_records_and_summarises() {
     let (_, model) = test_model();
     let dir = tempfile::tempdir().unwrap();
     let run_path = dir.path().join("short.mcap");
-    let short = first_samples(&bundled_run("shore30", 5), 600);
+    // 16 s: contact (and so the prior's output) starts at about 13 s of this run.
+    let short = first_samples(&bundled_run("shore30", 5), 1600);
     contactd_recording::save_run(&short, &run_path).unwrap();
     let rec = dir.path().join("demo.mcap");
     let out = run_demo(Args {
         material: "shore30".into(),
         run: Some(run_path),
         model: Some(model.clone()),
+        prior: None,
+        no_prior: false,
+        prior_material: None,
         rate: 10.0,
         record: rec.clone(),
         quiet: true,
@@ -39,6 +44,17 @@ fn demo_replays_classifies_records_and_summarises() {
     assert_eq!(back.len() as u64, out.accepted);
     assert_eq!(report.messages_by_topic[TOPIC_WRENCH], out.accepted);
     assert_eq!(report.messages_by_topic[TOPIC_DECISION], out.accepted);
+    // The bundled prior is on by default.
+    assert!(
+        out.prior
+            .as_ref()
+            .is_some_and(|p| p.ends_with("config/models/prior.json")),
+        "{:?}",
+        out.prior
+    );
+    assert!(out.prior_valid > 100, "{} prior outputs", out.prior_valid);
+    assert!(out.prior_deviation_median.is_finite());
+    assert_eq!(report.messages_by_topic[TOPIC_PRIOR], out.prior_valid);
 }
 
 #[test]
@@ -48,6 +64,9 @@ fn demo_refuses_a_bad_rate_and_a_missing_run() {
         material: "shore30".into(),
         run,
         model: Some(dir.path().join("m.json")),
+        prior: None,
+        no_prior: true,
+        prior_material: None,
         rate,
         record: dir.path().join("x.mcap"),
         quiet: true,
