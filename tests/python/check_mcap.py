@@ -9,7 +9,7 @@ For every file it:
     sensor_msgs/msg/JointState) and every JSON message with json + a jsonschema validator built
     from the schema embedded in the file;
   * checks per-topic message counts against the summary statistics, log times in order, header
-    stamps equal to publish_time, label/likelihood/decision contents, a time-windowed indexed
+    stamps equal to publish_time, label/likelihood/decision/prior contents, a time-windowed indexed
     read, the "run" metadata record and the attachments;
   * checks the expectations of SPEC (inline JSON or a path to a JSON file):
       {"topics": {"/lwr/wrench": 6550, ...},          exact counts (null = must be absent)
@@ -43,6 +43,7 @@ LIKELIHOODS = "/classifier/likelihoods"
 DECISION = "/classifier/decision"
 POSE = "/lwr/pose"
 JOINTS = "/lwr/joints"
+PRIOR = "/prior/expected"
 
 EXPECTED_SCHEMAS = {
     WRENCH: ("geometry_msgs/msg/WrenchStamped", "ros2msg", "cdr"),
@@ -51,6 +52,7 @@ EXPECTED_SCHEMAS = {
     LABEL: ("lwr.PhaseLabel", "jsonschema", "json"),
     LIKELIHOODS: ("lwr.PhaseLikelihoods", "jsonschema", "json"),
     DECISION: ("lwr.PhaseDecision", "jsonschema", "json"),
+    PRIOR: ("contactd.PriorExpected", "jsonschema", "json"),
 }
 
 
@@ -196,6 +198,20 @@ def check_file(path, spec):
             elif topic == DECISION:
                 if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
                     problems.append(f"{where}: timestamp != publish_time")
+            elif topic == PRIOR:
+                if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
+                    problems.append(f"{where}: timestamp != publish_time")
+                if not decoded["material"]:
+                    problems.append(f"{where}: empty material")
+                # Written only for valid outputs: a prediction is there, its std is a std.
+                if decoded["deviation"] is None or not all(
+                        v is not None for v in decoded["expected_wrench"]):
+                    problems.append(f"{where}: a recorded prior output without a prediction")
+                if any(v is not None and v < 0 for v in decoded["expected_std"]):
+                    problems.append(f"{where}: negative expected_std {decoded['expected_std']}")
+                if decoded["onset"] and decoded["time_since_contact_s"] != 0:
+                    problems.append(f"{where}: onset at time_since_contact_s "
+                                    f"{decoded['time_since_contact_s']}")
             if len(problems) > 20:
                 break
 

@@ -200,3 +200,59 @@ pub fn contactd_binary() -> PathBuf {
     }
     bin
 }
+
+/// The Python interpreter for `tests/python/check_mcap.py`: `$CONTACTD_PYTHON`, else
+/// `<repo>/.venv/bin/python` if present, else `python3`.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("CONTACTD_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = workspace_root().join(".venv/bin/python");
+    if venv.exists() {
+        venv
+    } else {
+        PathBuf::from("python3")
+    }
+}
+
+fn require_python_packages(py: &Path) {
+    let out = std::process::Command::new(py)
+        .args(["-c", "import mcap, mcap_ros2, jsonschema"])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {}
+        Ok(o) => panic!(
+            "{} cannot import mcap / mcap_ros2 / jsonschema ({}): run scripts/test.sh, which creates \
+             .venv from tests/python/requirements.txt (or set CONTACTD_PYTHON)",
+            py.display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ),
+        Err(e) => panic!(
+            "cannot run {} ({e}): run scripts/test.sh, which creates .venv from \
+             tests/python/requirements.txt (or set CONTACTD_PYTHON)",
+            py.display()
+        ),
+    }
+}
+
+/// Runs `tests/python/check_mcap.py` on `files` with the expectations `spec`; panics (test
+/// failure) unless every file passes. Returns the script's stdout.
+pub fn check_mcap(files: &[&Path], spec: &serde_json::Value) -> String {
+    let py = python();
+    require_python_packages(&py);
+    let out = std::process::Command::new(&py)
+        .arg(workspace_root().join("tests/python/check_mcap.py"))
+        .args(files)
+        .arg("--expect-json")
+        .arg(spec.to_string())
+        .output()
+        .expect("run check_mcap.py");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "check_mcap.py failed ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}

@@ -257,6 +257,13 @@ fn deviation_rises_under_a_wrench_offset_in_both_encodings_and_is_recorded() {
         report.metadata["contactd_session"]["prior_material"],
         "shore30"
     );
+    // And outside Rust: the PyPI mcap reader, the embedded JSON Schema and the prior checks.
+    let spec = serde_json::json!({
+        "topics": {"/prior/expected": valid},
+        "attachments": ["prior.json", "model.json"]
+    });
+    let out = check_mcap(&[path], &spec);
+    assert!(out.starts_with("OK "), "{out}");
 }
 
 #[test]

@@ -11,64 +11,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use contactd_recording::mcap::{
-    SessionWriter, WriterOptions, read_mcap, write_mcap, write_mcap_with,
+    PriorMsg, SessionWriter, WriterOptions, read_mcap, write_mcap, write_mcap_with,
 };
 use contactd_recording::{DEFAULT_PHASE_NAMES, Run};
+use contactd_tests::{check_mcap as check, python};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("CONTACTD_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = repo().join(".venv/bin/python");
-    if venv.exists() {
-        venv
-    } else {
-        PathBuf::from("python3")
-    }
-}
-
-fn require_packages(py: &Path) {
-    let out = Command::new(py)
-        .args(["-c", "import mcap, mcap_ros2, jsonschema"])
-        .output();
-    match out {
-        Ok(o) if o.status.success() => {}
-        Ok(o) => panic!(
-            "{} cannot import mcap / mcap_ros2 / jsonschema ({}): run scripts/test.sh, which creates \
-             .venv from tests/python/requirements.txt (or set CONTACTD_PYTHON)",
-            py.display(),
-            String::from_utf8_lossy(&o.stderr).trim()
-        ),
-        Err(e) => panic!(
-            "cannot run {} ({e}): run scripts/test.sh, which creates .venv from \
-             tests/python/requirements.txt (or set CONTACTD_PYTHON)",
-            py.display()
-        ),
-    }
-}
-
-fn check(files: &[&Path], spec: &serde_json::Value) -> String {
-    let py = python();
-    require_packages(&py);
-    let out = Command::new(&py)
-        .arg(repo().join("tests/python/check_mcap.py"))
-        .args(files)
-        .arg("--expect-json")
-        .arg(spec.to_string())
-        .output()
-        .expect("run check_mcap.py");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "check_mcap.py failed ({}):\n{stdout}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
 }
 
 fn synthetic_run(n: usize) -> Run {
@@ -175,6 +124,21 @@ fn python_reads_bundled_synthetic_and_session_files() {
             if i == 7 { 1 } else { 0 },
         )
         .unwrap();
+        // The behaviour prior, from the onset at sample 500 on.
+        if i >= 500 {
+            let tau = (i - 500) as f64 * 1e-3;
+            let msg = PriorMsg {
+                material: "shore30",
+                time_since_contact_s: tau,
+                onset: i == 500,
+                beyond_horizon: i > 1900,
+                expected_wrench: [-0.5 * tau, 0.0, 9.0, 0.0, 0.01, 0.0],
+                expected_std: [0.5, 0.4, 1.2, 0.01, 0.01, 0.01],
+                filtered_wrench: [0.1 * i as f64, 0.0, 9.0, 0.0, 0.01, 0.0],
+                deviation: 2.0 + tau,
+            };
+            w.write_prior(log, stamp, &msg).unwrap();
+        }
     }
     let finished = w.finish().unwrap();
     assert_eq!(finished, session_path);
@@ -192,7 +156,8 @@ fn python_reads_bundled_synthetic_and_session_files() {
             },
             "session.mcap": {
                 "topics": {"/lwr/wrench": 2000, "/phase/label": 2000,
-                           "/classifier/likelihoods": 2000, "/classifier/decision": 2000},
+                           "/classifier/likelihoods": 2000, "/classifier/decision": 2000,
+                           "/prior/expected": 1500},
                 "metadata": {"run": {"name": "session"}},
                 "attachments": ["contactd.toml", "model.json"]
             }
@@ -212,6 +177,33 @@ fn python_reads_bundled_synthetic_and_session_files() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stdout).contains("expected 1499"));
+
+    // And the prior check: a recorded prior output with a negative std is refused.
+    let bad_prior = dir.path().join("bad_prior.mcap");
+    let mut w = SessionWriter::create(&bad_prior, WriterOptions::default()).unwrap();
+    let msg = PriorMsg {
+        material: "shore30",
+        time_since_contact_s: 0.5,
+        onset: false,
+        beyond_horizon: false,
+        expected_wrench: [0.0, 0.0, 9.0, 0.0, 0.0, 0.0],
+        expected_std: [0.5, -0.4, 1.2, 0.01, 0.01, 0.01],
+        filtered_wrench: [0.0; 6],
+        deviation: 2.0,
+    };
+    w.write_prior(t0, 5_000_000_000, &msg).unwrap();
+    w.finish().unwrap();
+    let bad = Command::new(&py)
+        .arg(repo().join("tests/python/check_mcap.py"))
+        .arg(&bad_prior)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stdout).contains("negative expected_std"),
+        "{}",
+        String::from_utf8_lossy(&bad.stdout)
+    );
 
     // And so does a damaged file (CRC validation on).
     let mut bytes = std::fs::read(&synth_path).unwrap();
