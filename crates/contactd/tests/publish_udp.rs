@@ -74,7 +74,7 @@ fn sample_with_prior(seq: u64) -> ClassifiedSample {
         valid,
         in_contact: valid,
         onset: seq % 3 == 1,
-        beyond_horizon: seq % 5 == 0,
+        beyond_horizon: seq.is_multiple_of(5),
         time_since_contact_s: if valid { k * 0.01 } else { 0.0 },
         expected_wrench: [0.5, -0.25, k * 0.125, 0.0, 0.01, -0.02],
         expected_std: [1.0, 1.0, 2.0, 0.1, 0.1, 0.1],
