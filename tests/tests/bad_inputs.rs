@@ -170,6 +170,39 @@ fn truncated_model_fails_before_anything_is_recorded() {
 }
 
 #[test]
+fn bad_prior_flags_fail_before_anything_is_recorded() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = write(dir.path(), "ok.toml", "");
+    let rec = dir.path().join("out.mcap");
+    let prior = workspace_root().join("config/models/prior.json");
+    let text = std::fs::read_to_string(&prior).expect("bundled prior");
+    // Truncated prior: the file and the JSON position are named.
+    let cut = write(dir.path(), "cut-prior.json", &text[..text.len() / 2]);
+    let mut args = run_args(s(&cfg), s(&rec));
+    args.extend(["--prior", s(&cut), "--prior-material", "shore30"]);
+    fails_with(&args, &["prior.model", s(&cut), "line "]);
+    no_output(&rec);
+    // Unknown material: the value and the known ones are named.
+    let mut args = run_args(s(&cfg), s(&rec));
+    args.extend(["--prior", s(&prior), "--prior-material", "shore99"]);
+    fails_with(&args, &["prior.material", "\"shore99\"", "shore30, shore6"]);
+    no_output(&rec);
+    // A material without a prior.
+    let mut args = run_args(s(&cfg), s(&rec));
+    args.extend(["--prior-material", "shore30"]);
+    fails_with(&args, &["--prior-material", "--prior"]);
+    no_output(&rec);
+    // The same from the config file.
+    let bad = write(
+        dir.path(),
+        "bad-prior.toml",
+        format!("[prior]\nmodel = {:?}\nmaterial = \"steel\"\n", s(&prior)),
+    );
+    fails_with(&run_args(s(&bad), s(&rec)), &["prior.material", "steel"]);
+    no_output(&rec);
+}
+
+#[test]
 fn model_with_bad_value_names_the_mixture_and_component() {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut v: serde_json::Value = serde_json::from_str(&model_json()).expect("model JSON");

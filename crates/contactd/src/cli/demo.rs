@@ -233,7 +233,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         writeln!(
             out,
             "{:>7}  {:<10} {:<10} {:<10} {:>6}  {:>7} {:>7} {:>7}",
-            "t [s]", "truth", "live", "filtered", "p", "CSR raw", "filt", "prior σ"
+            "t [s]", "truth", "live", "filtered", "p", "CSR raw", "filt", "dev"
         )?;
     }
     let mut tally = Tally::default();

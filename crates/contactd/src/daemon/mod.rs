@@ -62,7 +62,7 @@ pub enum DaemonError {
     },
     /// `prior.material` is not one of the prior model's materials (or is missing for a model
     /// with several).
-    #[error("prior.material {}: {} (the model {} knows: {})", .material.as_deref().map_or_else(|| "(not set)".to_owned(), |m| format!("{m:?}")), if .material.is_some() { "unknown material" } else { "required, the model has several materials" }, .path.display(), .known.join(", "))]
+    #[error("prior.material {}", material_problem(.material.as_deref(), .path, .known))]
     PriorMaterial {
         /// The value given, if any.
         material: Option<String>,
@@ -191,6 +191,14 @@ fn spawn<T: Send + 'static>(
         .name(name.to_owned())
         .spawn(f)
         .map_err(|source| DaemonError::Spawn { name, source })
+}
+
+fn material_problem(material: Option<&str>, path: &std::path::Path, known: &[String]) -> String {
+    let what = match material {
+        Some(m) => format!("{m:?}: not a material of the prior model"),
+        None => "(not set): required, the prior model has several materials".to_owned(),
+    };
+    format!("{what} {} (it knows: {})", path.display(), known.join(", "))
 }
 
 /// A loaded, checked prior: the predictor, its material and the model text (for the recording).

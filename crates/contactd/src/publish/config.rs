@@ -348,12 +348,16 @@ mod tests {
             [[destinations]]
             addr = "127.0.0.1:49952"
             decimation = 10
+            [[destinations]]
+            addr = "127.0.0.1:49953"
+            encoding = "binary_prior"
             "#,
         )
         .unwrap();
         c.validate().unwrap();
-        assert_eq!(c.destinations.len(), 2);
+        assert_eq!(c.destinations.len(), 3);
         assert_eq!(c.encoding, Encoding::Json);
+        assert_eq!(c.destinations[2].encoding, Some(Encoding::BinaryPrior));
     }
 
     #[test]
