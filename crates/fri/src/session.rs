@@ -36,7 +36,8 @@
 //! | `fwd == 0`, or `back <= 64` and that counter was already seen | [`Accepted::Duplicate`] |
 //! | `1 <= back <= reorder_window` (default 100), not seen | [`Accepted::Reordered`] (late) |
 //! | anything else (a jump forward > 1 + max_gap or backward > reorder_window) | [`Accepted::Restart`] |
-//! | after [`Event::ControllerLost`], anything but `Next`/`Gap` | [`Accepted::Restart`] |
+//! | after [`Event::ControllerLost`], a counter among the last 64 that a gap reported missing | [`Accepted::Reordered`] (held back across the silence) |
+//! | after [`Event::ControllerLost`], anything else but `Next`/`Gap` | [`Accepted::Restart`] |
 //!
 //! `First`, `Next`, `Gap` and `Restart` are *fresh*: they become the last measurement, update
 //! state and quality, and arm one reply. `Duplicate` and `Reordered` are stale: they are counted
@@ -384,6 +385,8 @@ pub struct Session {
     last: Option<MsrRepr>,
     /// Bit i set = counter `last_seq - i` seen (bit 0 is `last_seq` itself).
     seen: u64,
+    /// Bit i set = counter `last_seq - i` was counted missing by a gap and has not arrived.
+    holes: u64,
     last_fresh_at: Option<Duration>,
     lost: bool,
     reply_pending: bool,
@@ -405,6 +408,7 @@ impl Session {
             events: EventQueue::new(),
             last: None,
             seen: 0,
+            holes: 0,
             last_fresh_at: None,
             lost: false,
             reply_pending: false,
@@ -441,6 +445,7 @@ impl Session {
             Accepted::Reordered { late_by } => {
                 self.counters.reordered += 1;
                 self.seen |= 1u64.checked_shl(u32::from(late_by)).unwrap_or(0);
+                self.holes &= !1u64.checked_shl(u32::from(late_by)).unwrap_or(0);
                 let latest = seq.wrapping_add(late_by);
                 self.push(Event::Reordered { seq, latest });
                 return outcome;
@@ -463,12 +468,20 @@ impl Session {
             }
         }
         // Fresh measurement.
-        self.seen = match outcome {
+        (self.seen, self.holes) = match outcome {
             Accepted::Next | Accepted::Gap { .. } => {
                 let fwd = u32::from(seq.wrapping_sub(self.last_seq_or(seq)));
-                (self.seen.checked_shl(fwd).unwrap_or(0)) | 1
+                // The `fwd - 1` counters skipped over are the gap's holes (bits 1..fwd).
+                let skipped = 1u64
+                    .checked_shl(fwd)
+                    .map_or(u64::MAX, |b| b.wrapping_sub(1))
+                    & !1;
+                (
+                    self.seen.checked_shl(fwd).unwrap_or(0) | 1,
+                    self.holes.checked_shl(fwd).unwrap_or(0) | skipped,
+                )
             }
-            _ => 1,
+            _ => (1, 0),
         };
         if self.lost {
             self.lost = false;
@@ -524,8 +537,16 @@ impl Session {
             };
         }
         if self.lost {
-            // After silence a backward or duplicate counter means the KRC started over.
-            return Accepted::Restart { previous: last };
+            // After silence a backward or duplicate counter means the KRC started over — unless
+            // it fills one of the last 64 counters a gap reported missing: that is a datagram
+            // held back in the network across the silence (the soak saw one on a stalled
+            // machine). A restart that lands on such a hole is taken up with its next datagram.
+            let hole = (1..64).contains(&back)
+                && back <= self.cfg.reorder_window
+                && self.holes & (1u64 << back) != 0;
+            if !hole {
+                return Accepted::Restart { previous: last };
+            }
         }
         if fwd == 0 {
             return Accepted::Duplicate;

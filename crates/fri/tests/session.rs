@@ -551,3 +551,28 @@ fn event_display_is_one_line() {
     };
     assert_eq!(e.to_string(), "sequence gap: expected 1, got 4 (3 missing)");
 }
+
+#[test]
+fn after_silence_a_datagram_filling_a_gap_is_late_not_a_restart() {
+    let mut s = Session::new(SessionConfig::default());
+    let _ = s.on_measurement(Duration::ZERO, &msr(50));
+    // 51 is held back in the network; 52 reveals the gap.
+    assert_eq!(
+        s.on_measurement(Duration::from_millis(1), &msr(52)),
+        Accepted::Gap { missing: 1 }
+    );
+    s.on_timeout(Duration::from_secs(1));
+    assert!(s.is_lost());
+    // 51 arrives after the silence: it fills the hole, it is not a new controller.
+    assert_eq!(
+        s.on_measurement(Duration::from_secs(2), &msr(51)),
+        Accepted::Reordered { late_by: 1 }
+    );
+    assert_eq!(s.counters().restarts, 0);
+    // The hole is filled now: a second copy after silence means a restart again.
+    s.on_timeout(Duration::from_secs(3));
+    assert_eq!(
+        s.on_measurement(Duration::from_secs(4), &msr(51)),
+        Accepted::Restart { previous: 52 }
+    );
+}
