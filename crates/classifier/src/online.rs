@@ -147,11 +147,7 @@ impl OnlineClassifier {
         out.decision = d as u8;
         out.margin = m.min(MARGIN_CAP);
         self.filter.step(&ll[..n], &mut out.posterior_filtered[..n]);
-        let mut lf = [f64::NEG_INFINITY; MAX_PHASES];
-        for k in 0..n {
-            lf[k] = out.posterior_filtered[k].ln();
-        }
-        let (df, mf) = best_two(&lf[..n]);
+        let (df, mf) = best_two_of_ln(&out.posterior_filtered[..n]);
         out.decision_filtered = df as u8;
         out.margin_filtered = mf.min(MARGIN_CAP);
         out.valid = true;
@@ -185,6 +181,27 @@ fn best_two(v: &[f64]) -> (usize, f64) {
         }
     }
     let m = v[best] - second;
+    (best, if m.is_nan() { 0.0 } else { m })
+}
+
+/// [`best_two`] of `ln v` for probabilities `v`: the margin is `ln(v_best / v_second)`, one
+/// logarithm per sample instead of one per phase.
+#[inline]
+fn best_two_of_ln(v: &[f64]) -> (usize, f64) {
+    let mut best = 0;
+    for k in 1..v.len() {
+        if v[k] > v[best] {
+            best = k;
+        }
+    }
+    // 0 plays the role of ln 0 = -inf.
+    let mut second = 0.0;
+    for (k, &x) in v.iter().enumerate() {
+        if k != best && x > second {
+            second = x;
+        }
+    }
+    let m = (v[best] / second).ln();
     (best, if m.is_nan() { 0.0 } else { m })
 }
 
