@@ -411,9 +411,16 @@ struct Work {
     lse: Vec<f64>,
     maxv: Vec<f64>,
     sumv: Vec<f64>,
+    /// Centred samples of one M-step block, `d x M_STEP_BLOCK`, and their weighted copy.
     diff: Vec<f64>,
     rdiff: Vec<f64>,
+    /// Weighted scatter of one component, `d x d` (lower triangle used).
+    scatter: Vec<f64>,
 }
+
+/// Samples per M-step block: 2 x 6 x 128 x 8 B = 12 KiB of block buffers for the wrench (64,
+/// 256 and 1024 measured no faster on the bench VM).
+const M_STEP_BLOCK: usize = 128;
 
 /// One restart: initialise from the restart's own seed, then EM.
 pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run, GmmError> {
@@ -423,8 +430,9 @@ pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run,
         lse: vec![0.0; n],
         maxv: vec![0.0; n],
         sumv: vec![0.0; n],
-        diff: vec![0.0; d * n],
-        rdiff: vec![0.0; d * n],
+        diff: vec![0.0; d * M_STEP_BLOCK],
+        rdiff: vec![0.0; d * M_STEP_BLOCK],
+        scatter: vec![0.0; d * d],
     };
     let mut st = State {
         weights: vec![0.0; k],
@@ -706,24 +714,39 @@ fn m_step(prep: &Prepared, p: &GmmParams, work: &mut Work, st: &mut State) -> Ve
         }
         match prep.cov_type {
             CovarianceType::Full => {
-                for i in 0..d {
-                    let mu = st.means[c * d + i];
-                    let col = &prep.xt[i * n..(i + 1) * n];
-                    let df = &mut work.diff[i * n..(i + 1) * n];
-                    let rd = &mut work.rdiff[i * n..(i + 1) * n];
-                    for s in 0..n {
-                        let t = col[s] - mu;
-                        df[s] = t;
-                        rd[s] = r[s] * t;
+                // Blocks of M_STEP_BLOCK samples: the centred block and its weighted copy stay
+                // in L1 while the d(d+1)/2 dot products run over them (one pass over the
+                // whole phase per component instead of d(d+1)/2 passes through L2).
+                let mu = &st.means[c * d..(c + 1) * d];
+                let acc = &mut work.scatter[..d * d];
+                acc.fill(0.0);
+                let mut start = 0;
+                while start < n {
+                    let len = M_STEP_BLOCK.min(n - start);
+                    let rb = &r[start..start + len];
+                    for i in 0..d {
+                        let col = &prep.xt[i * n + start..i * n + start + len];
+                        let df = &mut work.diff[i * M_STEP_BLOCK..i * M_STEP_BLOCK + len];
+                        let rd = &mut work.rdiff[i * M_STEP_BLOCK..i * M_STEP_BLOCK + len];
+                        for s in 0..len {
+                            let t = col[s] - mu[i];
+                            df[s] = t;
+                            rd[s] = rb[s] * t;
+                        }
                     }
+                    for i in 0..d {
+                        let rd = &work.rdiff[i * M_STEP_BLOCK..i * M_STEP_BLOCK + len];
+                        for j in 0..=i {
+                            let df = &work.diff[j * M_STEP_BLOCK..j * M_STEP_BLOCK + len];
+                            acc[i * d + j] += linalg::dot(rd, df);
+                        }
+                    }
+                    start += len;
                 }
                 let cov = &mut st.covs[c * d * d..(c + 1) * d * d];
                 for i in 0..d {
                     for j in 0..=i {
-                        let v = linalg::dot(
-                            &work.rdiff[i * n..(i + 1) * n],
-                            &work.diff[j * n..(j + 1) * n],
-                        ) / nk;
+                        let v = acc[i * d + j] / nk;
                         cov[i * d + j] = v;
                         cov[j * d + i] = v;
                     }

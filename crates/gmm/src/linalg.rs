@@ -14,7 +14,10 @@ pub(crate) fn exp_nonpos(x: f64) -> f64 {
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76); // ln2 - ln2_hi
     // 1.5 * 2^52: adding it rounds to an integer held in the low mantissa bits.
     const MAGIC: f64 = 6_755_399_441_055_744.0;
-    let xc = x.clamp(-708.0, 0.0);
+    // Compare-and-select rather than `clamp`, so loops over this vectorise; a NaN fails both
+    // tests and passes through, as with `clamp`.
+    let lo = if x < -708.0 { -708.0 } else { x };
+    let xc = if lo > 0.0 { 0.0 } else { lo };
     let t = xc * LOG2E + MAGIC;
     let k = t - MAGIC;
     let r = (xc - k * LN2_HI) - k * LN2_LO;
