@@ -165,42 +165,38 @@ impl OnlineClassifier {
     }
 }
 
-/// Index of the largest value and its lead over the second largest (first index wins ties).
+/// Index of the largest value (first index wins ties) and the largest of the others, or
+/// `floor` when there is none above it.
 #[inline]
-fn best_two(v: &[f64]) -> (usize, f64) {
+fn best_and_second(v: &[f64], floor: f64) -> (usize, f64) {
     let mut best = 0;
     for k in 1..v.len() {
         if v[k] > v[best] {
             best = k;
         }
     }
-    let mut second = f64::NEG_INFINITY;
+    let mut second = floor;
     for (k, &x) in v.iter().enumerate() {
         if k != best && x > second {
             second = x;
         }
     }
+    (best, second)
+}
+
+/// Index of the largest value and its lead over the second largest (first index wins ties).
+#[inline]
+fn best_two(v: &[f64]) -> (usize, f64) {
+    let (best, second) = best_and_second(v, f64::NEG_INFINITY);
     let m = v[best] - second;
     (best, if m.is_nan() { 0.0 } else { m })
 }
 
 /// [`best_two`] of `ln v` for probabilities `v`: the margin is `ln(v_best / v_second)`, one
-/// logarithm per sample instead of one per phase.
+/// logarithm per sample instead of one per phase (0 plays the role of ln 0 = -inf).
 #[inline]
 fn best_two_of_ln(v: &[f64]) -> (usize, f64) {
-    let mut best = 0;
-    for k in 1..v.len() {
-        if v[k] > v[best] {
-            best = k;
-        }
-    }
-    // 0 plays the role of ln 0 = -inf.
-    let mut second = 0.0;
-    for (k, &x) in v.iter().enumerate() {
-        if k != best && x > second {
-            second = x;
-        }
-    }
+    let (best, second) = best_and_second(v, 0.0);
     let m = (v[best] / second).ln();
     (best, if m.is_nan() { 0.0 } else { m })
 }
