@@ -3,6 +3,10 @@
 //! hand-written numpy scorer would do it: explicit inverse, determinant, densities in the
 //! linear domain, fresh vectors per call, log-domain filter with N² exponentials).
 //!
+//! The M = 3 / M = 20 models use one stage per phase (the peer's phase-level filter); the
+//! bundled models (`config/models/*.json`) carry the duration chains cross-validation chose, and
+//! are benchmarked alone (their cost grows with the number of stages).
+//!
 //! `cargo bench -p contactd-classifier --bench online`
 
 use contactd_classifier::train::{Search, TrainConfig, train};
@@ -27,6 +31,7 @@ fn model(runs: &[Run], m: usize) -> Model {
             reg_covar: 1e-3,
         }),
         search: Search::Grid,
+        stage_cap_grid: vec![1],
         max_iter: 50,
         max_fit_samples: 3000,
         ..TrainConfig::default()
@@ -193,6 +198,29 @@ fn bench(c: &mut Criterion) {
         });
         g.finish();
     }
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/models");
+    let mut g = c.benchmark_group("classify_bundled_model");
+    for mat in ["shore30", "shore6"] {
+        let model = Model::load(&repo.join(format!("{mat}.json"))).expect("bundled model");
+        let mut clf = OnlineClassifier::new(&model);
+        let mut out = Output::default();
+        let mut i = 0usize;
+        let f = model.filter();
+        let name = format!(
+            "{mat} (M={} {}, {} filter stages)",
+            model.config().n_components,
+            model.config().covariance,
+            f.total_stages()
+        );
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                clf.step(black_box(&test[i % test.len()]), &mut out);
+                i += 1;
+                black_box(out.decision_filtered)
+            })
+        });
+    }
+    g.finish();
 }
 
 criterion_group!(benches, bench);

@@ -132,6 +132,8 @@ pub(crate) struct FitData {
     pub raw_per_phase: Vec<Vec<[f64; DIM]>>,
     /// Mean length (samples) of a contiguous segment of each phase.
     pub mean_duration: Vec<f64>,
+    /// Variance of those lengths (0 with fewer than two segments).
+    pub var_duration: Vec<f64>,
     /// Fraction of labelled samples per phase.
     pub fractions: Vec<f64>,
     /// Fraction of runs whose first labelled sample is in each phase.
@@ -161,6 +163,7 @@ impl FitData {
         let mut raw_per_phase: Vec<Vec<[f64; DIM]>> = vec![Vec::new(); n];
         let mut seg_total = vec![0.0; n];
         let mut seg_count = vec![0.0; n];
+        let mut segments: Vec<Vec<f64>> = vec![Vec::new(); n];
         let mut first = vec![0.0; n];
         for r in runs {
             for (i, x) in &r.feats {
@@ -183,6 +186,10 @@ impl FitData {
                 seg_total[k] += 1.0;
                 if l != prev {
                     seg_count[k] += 1.0;
+                    segments[k].push(0.0);
+                }
+                if let Some(len) = segments[k].last_mut() {
+                    *len += 1.0;
                 }
                 prev = l;
             }
@@ -213,6 +220,16 @@ impl FitData {
                 .iter()
                 .zip(&seg_count)
                 .map(|(t, c)| if *c > 0.0 { t / c } else { 1.0 })
+                .collect(),
+            var_duration: segments
+                .iter()
+                .map(|seg| {
+                    if seg.len() < 2 {
+                        return 0.0;
+                    }
+                    let m = seg.iter().sum::<f64>() / seg.len() as f64;
+                    seg.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (seg.len() - 1) as f64
+                })
                 .collect(),
             fractions: seg_total
                 .iter()

@@ -282,10 +282,8 @@ fn baseline_rows(
     let score_bank = |bank: &Bank, data: &crate::data::FitData| -> (f64, f64) {
         let mut raw = Confusion::new(phases);
         let mut filt = Confusion::new(phases);
-        let fp = crate::filter::FilterParams {
-            stay: crate::filter::stay_from_durations(&data.mean_duration),
-            ..model.filter().clone()
-        };
+        let f = model.filter();
+        let fp = crate::train::fold_filter(data, f.stage_cap, f.leak, f.tempering);
         for run in test {
             let s = bank.score(run);
             raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
@@ -377,8 +375,10 @@ fn baseline_rows(
         csr_filtered: Some(filt.csr()),
         train_time_s: report.map_or(f64::NAN, |r| r.time_total_s),
         config: format!(
-            "{}; filter leak={:e} tempering={}",
+            "{}; filter stage cap={} ({} stages) leak={:e} tempering={}",
             model.config(),
+            model.filter().stage_cap,
+            model.filter().total_stages(),
             model.filter().leak,
             model.filter().tempering
         ),

@@ -1,32 +1,39 @@
-//! Causal temporal filter: a left-to-right forward recursion over the phases.
+//! Causal temporal filter: a left-to-right forward recursion over the phases, with duration
+//! chains.
 //!
-//! The phases of an assembly come in a known order (1 → 2 → … → N), so the classifier keeps a
-//! belief `α_t(j) = p(phase_t = j | x_1..x_t)` and updates it per sample:
+//! The phases of an assembly come in a known order (1 → 2 → … → N), and each lasts roughly as
+//! long from run to run. The filter keeps a belief over *stages*: phase `j` is a chain of `r_j`
+//! stages that the belief walks through left to right, so the time spent in the phase is a sum
+//! of `r_j` geometric waits (a negative binomial duration) instead of one (a geometric
+//! duration, whose most likely length is one sample). Per sample:
 //!
 //! ```text
-//! pred_t(j) = Σ_i α_{t-1}(i) A[i][j]                      (prediction)
-//! α_t(j)    ∝ pred_t(j) · p(x_t | j)^τ                    (update, tempered emission)
-//! A[i][j]   = (1 − ε) L[i][j] + ε / N                     (left-to-right + leak)
-//! L[i][i] = s_i, L[i][i+1] = 1 − s_i, L[N−1][N−1] = 1
+//! pred_t(s) = (1 − ε) Σ_u α_{t-1}(u) L[u][s] + ε/N · [s is the first stage of a phase]
+//! α_t(s)    ∝ pred_t(s) · p(x_t | phase(s))^τ                 (tempered emission)
+//! L[u][u] = q_j, L[u][u+1] = 1 − q_j for the stages u of phase j (the last stage of phase j
+//! leads to the first of phase j+1); the last stage of the last phase is absorbing.
 //! ```
 //!
-//! * `s_i` is the stay probability of phase `i` per sample; [`stay_from_durations`] derives it from
-//!   the mean training duration `d_i` (in samples, at the model's rate) as `1 − 1/d_i`, i.e. a
-//!   geometric duration with that mean.
+//! * `q_j` ([`FilterParams::stay`]) is the per-stage stay probability. [`chain_from_durations`]
+//!   derives `r_j` and `q_j` from the mean `μ_j` and variance `σ_j²` of the training durations (in
+//!   samples, at the model's rate) by moments: `r_j = μ_j² / (σ_j² + μ_j)`, capped at the stage
+//!   cap and at least 1, and `q_j = 1 − r_j / μ_j`. With one stage per phase this is the plain
+//!   left-to-right filter with geometric durations (`q_j = 1 − 1/μ_j`).
 //! * The leak `ε` lets the filter recover from a wrong belief (a phase it left too early, a run
-//!   that starts in the middle), at the price of some smoothing.
+//!   that starts in the middle): it re-enters any phase at its first stage.
 //! * The tempering exponent `τ ∈ (0, 1]` flattens the emissions: successive wrench samples at
 //!   100 Hz are strongly correlated, so treating them as independent evidence makes the
 //!   filter over-confident. `τ < 1` compensates.
 //!
-//! Emissions enter in the log domain (`exp(τ (ll_j − max_k ll_k))`), and the belief is kept
-//! normalised after every step (the scaled forward algorithm). That is the same recursion as the
-//! log-domain one ([`log_forward`], kept as the reference the tests compare with), without its
-//! `N²` exponentials per sample. Because `ε > 0` every predicted probability is positive and the
-//! best phase's emission factor is exactly 1, so the normaliser is never zero.
+//! The stage cap, `ε` and `τ` are chosen by cross-validation (see [`crate::train`]). Emissions
+//! enter in the log domain (`exp(τ (ll_j − max_k ll_k))`), and the belief is kept normalised
+//! after every step (the scaled forward algorithm): the same recursion as the log-domain one
+//! ([`log_forward`], kept as the reference the tests compare with). Because `ε > 0` every phase's
+//! first stage has positive predicted mass and the best phase's emission factor is exactly 1,
+//! so the normaliser is never zero.
 //!
-//! [`ForwardFilter::step`] and [`ForwardFilter::skip`] never allocate; all state is in fixed
-//! arrays of [`MAX_PHASES`].
+//! [`ForwardFilter::step`] and [`ForwardFilter::skip`] never allocate; the stage vectors are
+//! allocated once in [`ForwardFilter::new`]. One step costs `O(Σ r_j)`.
 
 use crate::MAX_PHASES;
 use serde::{Deserialize, Serialize};
@@ -35,32 +42,63 @@ use serde::{Deserialize, Serialize};
 pub const LEAK_RANGE: (f64, f64) = (1e-12, 0.5);
 /// Valid range of the tempering exponent `τ`.
 pub const TEMPERING_RANGE: (f64, f64) = (1e-3, 1.0);
+/// Most stages of one phase's duration chain.
+pub const MAX_STAGES: u32 = 4096;
+/// [`ForwardFilter::skip`] propagates at most this many missing samples one by one; a longer
+/// gap is treated as this long (after 2^16 samples without evidence the belief has spread over
+/// the chains anyway, and the next observations decide).
+pub const SKIP_CAP: u32 = 1 << 16;
 
 /// The filter's parameters, as stored in the model file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FilterParams {
-    /// Stay probability per phase and sample, each in `[0, 1)`; the last phase is absorbing
-    /// (its value is kept for information but the recursion uses 1).
+    /// Per-stage stay probability per phase and sample, each in `[0, 1)`; the last phase is
+    /// absorbing (its value is kept for information but the recursion uses 1).
     pub stay: Vec<f64>,
+    /// Stages per phase (each in `1..=MAX_STAGES`); empty means one stage per phase (model files
+    /// written before duration chains).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stages: Vec<u32>,
+    /// The cap the stage counts were derived with (1 = geometric durations); informational.
+    #[serde(default = "one")]
+    pub stage_cap: u32,
     /// Leak `ε` to any phase per sample, in [`LEAK_RANGE`].
     pub leak: f64,
     /// Emission tempering exponent `τ`, in [`TEMPERING_RANGE`].
     pub tempering: f64,
-    /// Belief before the first sample (sums to 1).
+    /// Belief before the first sample (sums to 1), per phase (it starts at the first stage).
     pub initial: Vec<f64>,
+}
+
+fn one() -> u32 {
+    1
 }
 
 impl FilterParams {
     /// Default parameters for `n` phases: start in the first phase, mean durations of `mean_len`
-    /// samples, leak 1e-4, tempering 0.2.
+    /// samples, one stage per phase, leak 1e-4, tempering 0.2.
     pub fn default_for(n: usize, mean_len: f64) -> FilterParams {
         FilterParams {
             stay: vec![stay_from_duration(mean_len); n],
+            stages: vec![1; n],
+            stage_cap: 1,
             leak: 1e-4,
             tempering: 0.2,
             initial: start_in_first(n),
         }
+    }
+
+    /// Stages of phase `j` (1 when [`FilterParams::stages`] is empty).
+    pub fn stages_of(&self, j: usize) -> u32 {
+        self.stages.get(j).copied().unwrap_or(1)
+    }
+
+    /// Total number of stages (the per-sample cost of the filter).
+    pub fn total_stages(&self) -> usize {
+        (0..self.stay.len())
+            .map(|j| self.stages_of(j) as usize)
+            .sum()
     }
 
     /// Checks lengths and ranges; returns `(field, problem)` for the first violation.
@@ -81,6 +119,29 @@ impl FilterParams {
                     format!("{s} is outside [0, 1)"),
                 ));
             }
+        }
+        if !self.stages.is_empty() && self.stages.len() != n {
+            return Err((
+                "filter.stages".into(),
+                format!(
+                    "has {} entries, expected {n} (one per phase) or none",
+                    self.stages.len()
+                ),
+            ));
+        }
+        for (i, &r) in self.stages.iter().enumerate() {
+            if !(1..=MAX_STAGES).contains(&r) {
+                return Err((
+                    format!("filter.stages[{i}]"),
+                    format!("{r} is outside [1, {MAX_STAGES}]"),
+                ));
+            }
+        }
+        if !(1..=MAX_STAGES).contains(&self.stage_cap) {
+            return Err((
+                "filter.stage_cap".into(),
+                format!("{} is outside [1, {MAX_STAGES}]", self.stage_cap),
+            ));
         }
         if !(self.leak.is_finite() && self.leak >= LEAK_RANGE.0 && self.leak <= LEAK_RANGE.1) {
             return Err((
@@ -143,6 +204,33 @@ pub fn stay_from_durations(mean_lens: &[f64]) -> Vec<f64> {
     mean_lens.iter().map(|&d| stay_from_duration(d)).collect()
 }
 
+/// Per phase `(stages, per-stage stay)` matching the mean and variance of its duration (samples)
+/// by moments, with at most `cap` stages; the last phase (absorbing) gets one stage. Variances
+/// are floored at `(mean / 20)²` so that three or four training runs that happen to agree do
+/// not make the chain rigid.
+pub fn chain_from_durations(mean: &[f64], var: &[f64], cap: u32) -> (Vec<u32>, Vec<f64>) {
+    let n = mean.len();
+    let cap = cap.clamp(1, MAX_STAGES);
+    let mut stages = Vec::with_capacity(n);
+    let mut stay = Vec::with_capacity(n);
+    for j in 0..n {
+        let mu = mean[j];
+        if !(mu.is_finite() && mu > 1.0) || j + 1 == n {
+            stages.push(1);
+            stay.push(stay_from_duration(mu));
+            continue;
+        }
+        let v = var.get(j).copied().unwrap_or(0.0);
+        let v = if v.is_finite() { v } else { 0.0 }.max((mu / 20.0).powi(2));
+        let r = (mu * mu / (v + mu))
+            .round()
+            .clamp(1.0, f64::from(cap).min(mu));
+        stages.push(r as u32);
+        stay.push((1.0 - r / mu).max(0.0));
+    }
+    (stages, stay)
+}
+
 /// The initial belief "in the first phase".
 pub fn start_in_first(n: usize) -> Vec<f64> {
     let mut v = vec![0.0; n];
@@ -154,7 +242,8 @@ pub fn start_in_first(n: usize) -> Vec<f64> {
 
 type Mat = [[f64; MAX_PHASES]; MAX_PHASES];
 
-/// The transition matrix `A` of the module doc, in a fixed array.
+/// The phase-level transition matrix `A` of a filter with one stage per phase, in a fixed
+/// array (what the naive peer of the benchmark and the brute-force test use).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transition {
     n: usize,
@@ -195,58 +284,25 @@ impl Transition {
     pub fn get(&self, i: usize, j: usize) -> f64 {
         self.a[i][j]
     }
-
-    /// `out = v · A`.
-    fn apply(&self, v: &[f64; MAX_PHASES], out: &mut [f64; MAX_PHASES]) {
-        vec_mat(self.n, v, &self.a, out);
-    }
-}
-
-fn vec_mat(n: usize, v: &[f64; MAX_PHASES], m: &Mat, out: &mut [f64; MAX_PHASES]) {
-    *out = [0.0; MAX_PHASES];
-    for i in 0..n {
-        let vi = v[i];
-        if vi == 0.0 {
-            continue;
-        }
-        for j in 0..n {
-            out[j] += vi * m[i][j];
-        }
-    }
-}
-
-fn mat_mul(n: usize, x: &Mat, y: &Mat) -> Mat {
-    let mut out = [[0.0; MAX_PHASES]; MAX_PHASES];
-    for i in 0..n {
-        for k in 0..n {
-            let xik = x[i][k];
-            for j in 0..n {
-                out[i][j] += xik * y[k][j];
-            }
-        }
-    }
-    out
-}
-
-fn normalise(n: usize, v: &mut [f64; MAX_PHASES]) -> bool {
-    let s: f64 = v[..n].iter().sum();
-    if !(s.is_finite() && s > 0.0) {
-        return false;
-    }
-    let inv = 1.0 / s;
-    for x in &mut v[..n] {
-        *x *= inv;
-    }
-    true
 }
 
 /// The running filter. `Clone + Send`; no allocation after [`ForwardFilter::new`].
 #[derive(Clone, Debug)]
 pub struct ForwardFilter {
-    trans: Transition,
+    n: usize,
+    /// First stage of each phase, and one past the last (`n + 1` entries).
+    start: [usize; MAX_PHASES + 1],
+    /// Per-stage stay probability of each phase (1 for the last phase: absorbing).
+    stay: [f64; MAX_PHASES],
+    leak: f64,
     tempering: f64,
-    initial: [f64; MAX_PHASES],
-    alpha: [f64; MAX_PHASES],
+    /// Initial belief over stages (each phase's mass in its first stage).
+    initial: Vec<f64>,
+    alpha: Vec<f64>,
+    /// Scratch of the same length as `alpha`.
+    next: Vec<f64>,
+    /// Phase marginals of `alpha`.
+    belief: [f64; MAX_PHASES],
     started: bool,
 }
 
@@ -254,47 +310,104 @@ impl ForwardFilter {
     /// A filter from checked parameters (see [`FilterParams::check`]); phases beyond
     /// [`MAX_PHASES`] are ignored.
     pub fn new(p: &FilterParams) -> ForwardFilter {
-        let trans = Transition::new(&p.stay, p.leak);
-        let mut initial = [0.0; MAX_PHASES];
-        for (dst, &src) in initial.iter_mut().zip(&p.initial) {
-            *dst = src;
+        let n = p.stay.len().min(MAX_PHASES);
+        let mut start = [0usize; MAX_PHASES + 1];
+        let mut stay = [1.0; MAX_PHASES];
+        for j in 0..n {
+            let r = (p.stages_of(j).clamp(1, MAX_STAGES)) as usize;
+            start[j + 1] = start[j] + r;
+            stay[j] = if j + 1 == n { 1.0 } else { p.stay[j] };
         }
-        if !normalise(trans.n, &mut initial) {
-            let n = trans.n.max(1);
-            for x in &mut initial[..trans.n] {
-                *x = 1.0 / n as f64;
-            }
+        let total = start[n];
+        let mut initial = vec![0.0; total];
+        let mut phase_init = [0.0; MAX_PHASES];
+        for (dst, &src) in phase_init.iter_mut().zip(&p.initial) {
+            *dst = if src.is_finite() && src > 0.0 {
+                src
+            } else {
+                0.0
+            };
         }
-        ForwardFilter {
-            trans,
+        let s: f64 = phase_init[..n].iter().sum();
+        for j in 0..n {
+            initial[start[j]] = if s > 0.0 {
+                phase_init[j] / s
+            } else {
+                1.0 / n as f64
+            };
+        }
+        let mut f = ForwardFilter {
+            n,
+            start,
+            stay,
+            leak: p.leak,
             tempering: p.tempering,
+            alpha: initial.clone(),
+            next: vec![0.0; total],
             initial,
-            alpha: initial,
+            belief: [0.0; MAX_PHASES],
             started: false,
-        }
+        };
+        f.update_belief();
+        f
     }
 
     /// Number of phases.
     pub fn n(&self) -> usize {
-        self.trans.n
+        self.n
+    }
+
+    /// Total number of stages.
+    pub fn n_stages(&self) -> usize {
+        self.start[self.n]
     }
 
     /// Forgets the past: the next sample starts from the initial belief.
     pub fn reset(&mut self) {
-        self.alpha = self.initial;
+        self.alpha.copy_from_slice(&self.initial);
         self.started = false;
+        self.update_belief();
     }
 
-    /// The current belief (posterior at the last processed sample, or the initial belief).
+    /// The current belief per phase (posterior at the last processed sample, or the initial
+    /// belief).
     pub fn belief(&self) -> &[f64] {
-        &self.alpha[..self.trans.n]
+        &self.belief[..self.n]
+    }
+
+    fn update_belief(&mut self) {
+        for j in 0..self.n {
+            self.belief[j] = self.alpha[self.start[j]..self.start[j + 1]].iter().sum();
+        }
+    }
+
+    /// `next = alpha · A` (the chain moves, then the leak into each phase's first stage).
+    fn predict(&mut self) {
+        let n = self.n;
+        let keep = 1.0 - self.leak;
+        let spread = self.leak / n as f64;
+        // Mass leaving the previous phase's last stage enters this phase's first stage.
+        let mut carry = 0.0;
+        for j in 0..n {
+            let (a, b) = (self.start[j], self.start[j + 1]);
+            let q = self.stay[j];
+            let go = 1.0 - q;
+            let src = &self.alpha[a..b];
+            let dst = &mut self.next[a..b];
+            dst[0] = keep * (src[0] * q + carry) + spread;
+            for (d, w) in dst[1..].iter_mut().zip(src.windows(2)) {
+                *d = keep * (w[1] * q + w[0] * go);
+            }
+            carry = src[src.len() - 1] * go;
+        }
     }
 
     /// One update with the per-phase log-likelihoods `log_lik` (length ≥ `n`); writes the
-    /// filtered posterior into `out[..n]`. Non-finite log-likelihoods count as `-inf`. If no
-    /// phase has a finite log-likelihood the state is left untouched and `false` is returned.
+    /// filtered posterior per phase into `out[..n]`. Non-finite log-likelihoods count as `-inf`.
+    /// If no phase has a finite log-likelihood the state is left untouched and `false` is
+    /// returned.
     pub fn step(&mut self, log_lik: &[f64], out: &mut [f64]) -> bool {
-        let n = self.trans.n;
+        let n = self.n;
         if log_lik.len() < n || out.len() < n {
             return false;
         }
@@ -307,14 +420,14 @@ impl ForwardFilter {
         if !max.is_finite() {
             return false;
         }
-        let mut pred = [0.0; MAX_PHASES];
         if self.started {
-            self.trans.apply(&self.alpha, &mut pred);
+            self.predict();
         } else {
-            pred = self.initial;
+            self.next.copy_from_slice(&self.initial);
         }
-        let mut post = [0.0; MAX_PHASES];
         let mut emis = [0.0; MAX_PHASES];
+        let mut mass = [0.0; MAX_PHASES];
+        let mut z = 0.0;
         for j in 0..n {
             let l = log_lik[j];
             // NaN compares false: it becomes a zero emission like -inf.
@@ -323,79 +436,131 @@ impl ForwardFilter {
             } else {
                 0.0
             };
-            post[j] = pred[j] * emis[j];
+            let m: f64 = self.next[self.start[j]..self.start[j + 1]].iter().sum();
+            mass[j] = m * emis[j];
+            z += mass[j];
         }
-        if !normalise(n, &mut post) {
+        if z.is_finite() && z > 0.0 {
+            let inv = 1.0 / z;
+            for j in 0..n {
+                let f = emis[j] * inv;
+                let (a, b) = (self.start[j], self.start[j + 1]);
+                for (dst, &src) in self.alpha[a..b].iter_mut().zip(&self.next[a..b]) {
+                    *dst = src * f;
+                }
+                self.belief[j] = mass[j] * inv;
+            }
+        } else {
             // Only reachable when the prediction is zero where the evidence is (ε underflow):
-            // trust the evidence alone rather than failing.
-            post = emis;
-            normalise(n, &mut post);
+            // trust the evidence alone, each phase from its first stage.
+            let s: f64 = emis[..n].iter().sum();
+            self.alpha.fill(0.0);
+            for j in 0..n {
+                self.belief[j] = emis[j] / s;
+                self.alpha[self.start[j]] = self.belief[j];
+            }
         }
-        self.alpha = post;
         self.started = true;
-        out[..n].copy_from_slice(&post[..n]);
+        out[..n].copy_from_slice(&self.belief[..n]);
         true
     }
 
     /// Propagates the belief over `missing` samples without observations (lost in transit), so
-    /// the next [`ForwardFilter::step`] predicts `missing + 1` transitions ahead. Uses repeated
-    /// squaring of `A` (at most 32 squarings of an `N×N` matrix); no allocation.
+    /// the next [`ForwardFilter::step`] predicts `missing + 1` transitions ahead. At most
+    /// [`SKIP_CAP`] samples are propagated; no allocation.
     pub fn skip(&mut self, missing: u32) {
-        if missing == 0 || self.trans.n == 0 {
+        if missing == 0 || self.n == 0 {
             return;
         }
-        let n = self.trans.n;
-        let mut k = missing;
+        let mut k = missing.min(SKIP_CAP);
         if !self.started {
             // The first lost sample is distributed like the initial belief.
-            self.alpha = self.initial;
+            self.alpha.copy_from_slice(&self.initial);
             self.started = true;
             k -= 1;
         }
-        let mut v = self.alpha;
-        let mut p = self.trans.a;
-        let mut tmp = [0.0; MAX_PHASES];
-        while k > 0 {
-            if k & 1 == 1 {
-                vec_mat(n, &v, &p, &mut tmp);
-                v = tmp;
-            }
-            k >>= 1;
-            if k > 0 {
-                p = mat_mul(n, &p, &p);
-            }
+        for _ in 0..k {
+            self.predict();
+            std::mem::swap(&mut self.alpha, &mut self.next);
         }
-        if normalise(n, &mut v) {
-            self.alpha = v;
+        // Rows of `A` sum to 1, so the mass stays 1 up to rounding; renormalise anyway.
+        let s: f64 = self.alpha.iter().sum();
+        if s.is_finite() && s > 0.0 {
+            let inv = 1.0 / s;
+            self.alpha.iter_mut().for_each(|x| *x *= inv);
         }
+        self.update_belief();
     }
 }
 
-/// Reference implementation in the log domain (allocates; offline use and tests): the filtered
-/// posteriors for a whole sequence of per-phase log-likelihoods.
+/// The stage-level transition matrix `A` (dense, `S × S`; offline use and tests) and, per
+/// stage, its phase.
+pub fn stage_matrix(p: &FilterParams) -> (Vec<Vec<f64>>, Vec<usize>) {
+    let n = p.stay.len();
+    let owner: Vec<usize> = (0..n)
+        .flat_map(|j| std::iter::repeat_n(j, p.stages_of(j) as usize))
+        .collect();
+    let total = owner.len();
+    let firsts: Vec<usize> = (0..total)
+        .filter(|&s| s == 0 || owner[s - 1] != owner[s])
+        .collect();
+    let mut a = vec![vec![0.0; total]; total];
+    for u in 0..total {
+        let j = owner[u];
+        let q = if j + 1 == n { 1.0 } else { p.stay[j] };
+        a[u][u] += (1.0 - p.leak) * q;
+        if u + 1 < total {
+            a[u][u + 1] += (1.0 - p.leak) * (1.0 - q);
+        }
+        for &f in &firsts {
+            a[u][f] += p.leak / n as f64;
+        }
+    }
+    (a, owner)
+}
+
+/// Reference implementation in the log domain over the stage chain (allocates; offline use
+/// and tests): the filtered phase posteriors for a whole sequence of per-phase
+/// log-likelihoods.
 pub fn log_forward(p: &FilterParams, log_lik: &[Vec<f64>]) -> Vec<Vec<f64>> {
     let n = p.stay.len();
-    let trans = Transition::new(&p.stay, p.leak);
-    let log_a: Vec<Vec<f64>> = (0..n)
-        .map(|i| (0..n).map(|j| trans.get(i, j).ln()).collect())
+    let (a, owner) = stage_matrix(p);
+    let total = owner.len();
+    let log_a: Vec<Vec<f64>> = a
+        .iter()
+        .map(|row| row.iter().map(|x| x.ln()).collect())
         .collect();
     let mut out = Vec::with_capacity(log_lik.len());
-    let mut log_alpha: Vec<f64> = p.initial.iter().map(|x| x.ln()).collect();
+    let mut log_alpha: Vec<f64> = (0..total)
+        .map(|s| {
+            if s == 0 || owner[s - 1] != owner[s] {
+                p.initial[owner[s]].ln()
+            } else {
+                f64::NEG_INFINITY
+            }
+        })
+        .collect();
     for (t, ll) in log_lik.iter().enumerate() {
         let pred: Vec<f64> = if t == 0 {
             log_alpha.clone()
         } else {
-            (0..n)
-                .map(|j| {
-                    let terms: Vec<f64> = (0..n).map(|i| log_alpha[i] + log_a[i][j]).collect();
+            (0..total)
+                .map(|v| {
+                    let terms: Vec<f64> = (0..total).map(|u| log_alpha[u] + log_a[u][v]).collect();
                     log_sum_exp(&terms)
                 })
                 .collect()
         };
-        let un: Vec<f64> = (0..n).map(|j| pred[j] + p.tempering * ll[j]).collect();
+        let un: Vec<f64> = (0..total)
+            .map(|s| pred[s] + p.tempering * ll[owner[s]])
+            .collect();
         let z = log_sum_exp(&un);
         log_alpha = un.iter().map(|x| x - z).collect();
-        out.push(log_alpha.iter().map(|x| x.exp()).collect());
+        let mut phase = vec![0.0; n];
+        for s in 0..total {
+            phase[owner[s]] += (log_alpha[s]).exp();
+        }
+        out.push(phase);
     }
     out
 }
@@ -422,10 +587,59 @@ mod tests {
         initial.iter_mut().for_each(|x| *x /= s);
         FilterParams {
             stay,
+            stages: vec![],
+            stage_cap: 1,
             leak: rng.random_range(0.001..0.2),
             tempering: rng.random_range(0.1..1.0),
             initial,
         }
+    }
+
+    fn staged(n: usize, max_stages: u32, rng: &mut ChaCha8Rng) -> FilterParams {
+        let mut p = params(n, rng);
+        p.stages = (0..n).map(|_| rng.random_range(1..=max_stages)).collect();
+        p.stage_cap = max_stages;
+        p
+    }
+
+    /// Filtered phase posteriors by summing over all S^T stage paths.
+    fn brute_force_stages(p: &FilterParams, ll: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let n = p.stay.len();
+        let (a, owner) = stage_matrix(p);
+        let total = owner.len();
+        let init: Vec<f64> = (0..total)
+            .map(|s| {
+                if s == 0 || owner[s - 1] != owner[s] {
+                    p.initial[owner[s]]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut out = Vec::new();
+        for t in 0..ll.len() {
+            let len = t + 1;
+            let mut mass = vec![0.0; n];
+            for code in 0..total.pow(len as u32) {
+                let mut c = code;
+                let path: Vec<usize> = (0..len)
+                    .map(|_| {
+                        let s = c % total;
+                        c /= total;
+                        s
+                    })
+                    .collect();
+                let e = |k: usize, s: usize| (p.tempering * ll[k][owner[s]]).exp();
+                let mut w = init[path[0]] * e(0, path[0]);
+                for k in 1..len {
+                    w *= a[path[k - 1]][path[k]] * e(k, path[k]);
+                }
+                mass[owner[path[len - 1]]] += w;
+            }
+            let z: f64 = mass.iter().sum();
+            out.push(mass.iter().map(|m| m / z).collect());
+        }
+        out
     }
 
     /// Filtered posterior at every time by summing over all N^T state paths.
@@ -497,14 +711,110 @@ mod tests {
     }
 
     #[test]
+    fn stage_chains_match_brute_force_and_the_log_domain_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        for n in 2..=3 {
+            for _ in 0..6 {
+                let mut p = staged(n, 3, &mut rng);
+                // Keep the brute force small: at most 5 stages.
+                while p.total_stages() > 5 {
+                    p = staged(n, 3, &mut rng);
+                }
+                let ll: Vec<Vec<f64>> = (0..5)
+                    .map(|_| (0..n).map(|_| rng.random_range(-8.0..0.0)).collect())
+                    .collect();
+                let bf = brute_force_stages(&p, &ll);
+                let lf = log_forward(&p, &ll);
+                let mut f = ForwardFilter::new(&p);
+                assert_eq!(f.n_stages(), p.total_stages());
+                let mut out = [0.0; MAX_PHASES];
+                for t in 0..ll.len() {
+                    assert!(f.step(&ll[t], &mut out));
+                    for j in 0..n {
+                        assert!((out[j] - bf[t][j]).abs() < 1e-10, "n={n} t={t} j={j}");
+                        assert!((lf[t][j] - bf[t][j]).abs() < 1e-10, "log n={n} t={t} j={j}");
+                    }
+                }
+            }
+        }
+        // Longer chains against the reference only.
+        for _ in 0..4 {
+            let p = staged(5, 12, &mut rng);
+            let ll: Vec<Vec<f64>> = (0..40)
+                .map(|_| (0..5).map(|_| rng.random_range(-30.0..0.0)).collect())
+                .collect();
+            let lf = log_forward(&p, &ll);
+            let mut f = ForwardFilter::new(&p);
+            let mut out = [0.0; MAX_PHASES];
+            for t in 0..ll.len() {
+                assert!(f.step(&ll[t], &mut out));
+                let s: f64 = out[..5].iter().sum();
+                assert!((s - 1.0).abs() < 1e-12);
+                for j in 0..5 {
+                    assert!((out[j] - lf[t][j]).abs() < 1e-9, "t={t} j={j}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn chains_match_duration_moments_and_hold_a_phase_for_its_duration() {
+        let (mean, var) = ([400.0, 200.0, 300.0], [1600.0, 900.0, 0.0]);
+        let (stages, stay) = chain_from_durations(&mean, &var, 4096);
+        // r = mu^2 / (var + mu); the last phase is absorbing with one stage.
+        assert_eq!(stages, vec![80, 36, 1]);
+        for j in 0..2 {
+            let (r, q) = (f64::from(stages[j]), stay[j]);
+            // A sum of r geometric waits: mean r / (1 - q), variance r q / (1 - q)^2.
+            assert!((r / (1.0 - q) - mean[j]).abs() < 1e-9);
+            let v = r * q / (1.0 - q).powi(2);
+            assert!((v - var[j]).abs() / var[j] < 0.05, "phase {j}: {v}");
+        }
+        // The cap limits the stages; one stage is the geometric filter.
+        let (capped, _) = chain_from_durations(&mean, &var, 8);
+        assert_eq!(capped, vec![8, 8, 1]);
+        let (geo, geo_stay) = chain_from_durations(&mean, &var, 1);
+        assert_eq!(geo, vec![1, 1, 1]);
+        assert_eq!(geo_stay, stay_from_durations(&mean));
+        // Without evidence, a chain keeps the first phase for most of its duration; a
+        // geometric duration has lost 40 % of the mass by half the mean.
+        let belief_at = |stages: Vec<u32>, stay: Vec<f64>, t: usize| {
+            let p = FilterParams {
+                stay,
+                stages,
+                stage_cap: 4096,
+                leak: 1e-9,
+                tempering: 1.0,
+                initial: start_in_first(3),
+            };
+            let mut f = ForwardFilter::new(&p);
+            let mut out = [0.0; MAX_PHASES];
+            for _ in 0..t {
+                f.step(&[0.0; 3], &mut out);
+            }
+            out[0]
+        };
+        assert!(belief_at(stages.clone(), stay.clone(), 200) > 0.99);
+        let g = belief_at(geo, geo_stay, 200);
+        assert!((g - (1.0f64 - 1.0 / 400.0).powi(199)).abs() < 1e-6, "{g}");
+        // ... and has left it well after.
+        assert!(belief_at(stages, stay, 600) < 0.01);
+    }
+
+    #[test]
     fn skip_equals_steps_with_flat_evidence() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let p = params(5, &mut rng);
         let ll = [-1.0, -2.0, -0.5, -3.0, -1.5];
         let flat = [0.0; 5];
-        for missing in [1u32, 2, 3, 7, 64, 1000] {
-            let mut a = ForwardFilter::new(&p);
-            let mut b = ForwardFilter::new(&p);
+        let mut staged = p.clone();
+        staged.stages = vec![3, 1, 5, 2, 4];
+        for (p, missing) in [1u32, 2, 3, 7, 64, 1000]
+            .into_iter()
+            .flat_map(|m| [(&p, m), (&staged, m)])
+        {
+            let mut a = ForwardFilter::new(p);
+            let mut b = ForwardFilter::new(p);
             let mut oa = [0.0; MAX_PHASES];
             let mut ob = [0.0; MAX_PHASES];
             a.step(&ll, &mut oa);
@@ -553,6 +863,8 @@ mod tests {
     fn recovers_through_the_leak() {
         let p = FilterParams {
             stay: vec![0.99, 0.99, 0.99],
+            stages: vec![],
+            stage_cap: 1,
             leak: 1e-3,
             tempering: 1.0,
             initial: vec![0.0, 0.0, 1.0],
@@ -576,6 +888,13 @@ mod tests {
         assert_eq!(p.check(3).unwrap_err().0, "filter.stay[1]");
         let p = FilterParams::default_for(3, 10.0);
         assert_eq!(p.check(4).unwrap_err().0, "filter.stay");
+        let mut p = FilterParams::default_for(3, 10.0);
+        p.stages = vec![1, 0, 1];
+        assert_eq!(p.check(3).unwrap_err().0, "filter.stages[1]");
+        p.stages = vec![1, 2];
+        assert_eq!(p.check(3).unwrap_err().0, "filter.stages");
+        p.stages = vec![];
+        assert!(p.check(3).is_ok(), "no stages: one per phase");
         assert!(FilterParams::default_for(4, 10.0).check(4).is_ok());
     }
 }

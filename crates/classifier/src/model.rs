@@ -7,7 +7,8 @@
 //!   "priors": { "kind": "equal", "values": [N] },
 //!   "config": { "n_components": 3, "covariance": "full", "reg_covar": 1e-4 },
 //!   "mixtures": [ <contactd-gmm model>, … one per phase ],
-//!   "filter": { "stay": [N], "leak": 1e-4, "tempering": 0.2, "initial": [N] },
+//!   "filter": { "stay": [N], "stages": [N], "stage_cap": 256, "leak": 1e-9,
+//!               "tempering": 0.02, "initial": [N] },
 //!   "provenance": { "created_by": …, "train_files": […], "report": { CV table, … } } }
 //! ```
 //!

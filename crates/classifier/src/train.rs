@@ -23,7 +23,7 @@ use crate::bank::{Bank, EmOptions, confusion, decide_filtered, fit_phase};
 use crate::cv::{self, RunRef};
 use crate::data::{FitData, Prepared, phase_names, rate_of};
 use crate::error::ClassifierError;
-use crate::filter::{FilterParams, LEAK_RANGE, TEMPERING_RANGE, stay_from_durations};
+use crate::filter::{FilterParams, LEAK_RANGE, MAX_STAGES, TEMPERING_RANGE, chain_from_durations};
 use crate::metrics::Confusion;
 use crate::model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
 use contactd_gmm::Gmm;
@@ -74,6 +74,9 @@ pub struct TrainConfig {
     pub search: Search,
     /// Filter leak values tried.
     pub leak_grid: Vec<f64>,
+    /// Duration-chain stage caps tried for the selected configuration (1 = geometric
+    /// durations; every configuration of the search is scored with 1).
+    pub stage_cap_grid: Vec<u32>,
     /// Filter tempering values tried.
     pub tempering_grid: Vec<f64>,
     /// Criterion for the mixture configuration.
@@ -104,8 +107,9 @@ impl Default for TrainConfig {
             covariances: vec![Covariance::Full, Covariance::Diag],
             reg_grid: vec![1e-6, 1e-4, 1e-3],
             search: Search::Staged { refine: 3 },
-            leak_grid: vec![1e-6, 1e-4, 1e-3, 1e-2],
-            tempering_grid: vec![0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
+            leak_grid: vec![1e-12, 1e-9, 1e-6, 1e-4, 1e-2],
+            stage_cap_grid: vec![1, 16, 64, 256, 1024],
+            tempering_grid: vec![0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
             select_by: SelectBy::Raw,
             priors: PriorKind::Equal,
             tare_s: 0.0,
@@ -185,6 +189,18 @@ impl TrainConfig {
                 ),
             );
         }
+        if self.stage_cap_grid.is_empty()
+            || self
+                .stage_cap_grid
+                .iter()
+                .any(|c| !(1..=MAX_STAGES).contains(c))
+        {
+            return bad(
+                "stage_cap_grid",
+                format!("{:?}", self.stage_cap_grid),
+                &format!("non-empty, each in 1..={MAX_STAGES}"),
+            );
+        }
         if !(self.tare_s.is_finite() && (0.0..=60.0).contains(&self.tare_s)) {
             return bad("tare_s", self.tare_s.to_string(), "0..=60 s");
         }
@@ -243,12 +259,19 @@ pub struct FoldReport {
 /// CV CSR of one filter setting for the selected configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FilterRow {
+    /// Stage cap of the duration chains (1 = geometric durations).
+    #[serde(default = "one")]
+    pub stage_cap: u32,
     /// Leak.
     pub leak: f64,
     /// Tempering.
     pub tempering: f64,
     /// Pooled CV CSR after the filter.
     pub cv_csr_filtered: f64,
+}
+
+fn one() -> u32 {
+    1
 }
 
 /// What training did.
@@ -322,8 +345,6 @@ struct CvContext<'a> {
 
 struct Scored {
     row: CvRow,
-    /// Per filter grid point (leak-major), the pooled filtered confusion.
-    filter_csr: Vec<f64>,
 }
 
 impl CvContext<'_> {
@@ -394,7 +415,7 @@ impl CvContext<'_> {
                     let scores = bank.score(run);
                     raw.merge(&confusion(self.phases, &run.labels, &bank.decide(&scores)));
                     for (g, &(leak, tempering)) in grid.iter().enumerate() {
-                        let p = fold_filter(data, leak, tempering);
+                        let p = fold_filter(data, 1, leak, tempering);
                         filt[g].merge(&confusion(
                             self.phases,
                             &run.labels,
@@ -438,7 +459,6 @@ impl CvContext<'_> {
                             fit_time_s,
                             error,
                         },
-                        filter_csr: vec![],
                     };
                 }
                 let filter_csr: Vec<f64> = filt.iter().map(Confusion::csr).collect();
@@ -454,10 +474,73 @@ impl CvContext<'_> {
                         fit_time_s,
                         error: None,
                     },
-                    filter_csr,
                 }
             })
             .collect()
+    }
+}
+
+impl CvContext<'_> {
+    /// The whole filter grid (stage cap × leak × tempering, cap-major, so cheaper filters win
+    /// ties) on the held-out scores of `config`, refitted fold by fold (the same deterministic
+    /// fits as in [`CvContext::score`]). Returns the rows in grid order.
+    fn filter_search(&self, config: &MixtureConfig) -> Result<Vec<FilterRow>, ClassifierError> {
+        let n = self.phases.len();
+        let nf = self.folds.len();
+        let em = self.cfg.em();
+        let fits: Vec<Gmm> = (0..nf * n)
+            .into_par_iter()
+            .map(|j| {
+                fit_phase(
+                    &self.fold_data[j / n],
+                    j % n,
+                    config,
+                    &em,
+                    &self.phases[j % n],
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        let scored: Vec<(usize, &Prepared, crate::bank::Scores)> = (0..nf)
+            .flat_map(|f| self.folds[f].score.iter().map(move |&r| (f, r)))
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|(f, r)| {
+                let data = &self.fold_data[f];
+                let bank = Bank {
+                    scaling: data.scaling.clone(),
+                    mixtures: fits[f * n..(f + 1) * n].to_vec(),
+                    log_prior: self.log_prior(data),
+                };
+                let run = self.scored_run(r);
+                (f, run, bank.score(run))
+            })
+            .collect();
+        let mut grid = Vec::new();
+        for &cap in &self.cfg.stage_cap_grid {
+            for &(leak, tempering) in &self.grid() {
+                grid.push((cap, leak, tempering));
+            }
+        }
+        Ok(grid
+            .par_iter()
+            .map(|&(stage_cap, leak, tempering)| {
+                let mut c = Confusion::new(self.phases);
+                for (f, run, scores) in &scored {
+                    let p = fold_filter(&self.fold_data[*f], stage_cap, leak, tempering);
+                    c.merge(&confusion(
+                        self.phases,
+                        &run.labels,
+                        &decide_filtered(&p, scores),
+                    ));
+                }
+                FilterRow {
+                    stage_cap,
+                    leak,
+                    tempering,
+                    cv_csr_filtered: c.csr(),
+                }
+            })
+            .collect())
     }
 }
 
@@ -472,10 +555,20 @@ fn best_index(v: &[f64]) -> usize {
     b
 }
 
-fn fold_filter(data: &FitData, leak: f64, tempering: f64) -> FilterParams {
+/// The filter for a fit on `data`: duration chains from its segment lengths with at most
+/// `stage_cap` stages per phase, and the given leak and tempering.
+pub(crate) fn fold_filter(
+    data: &FitData,
+    stage_cap: u32,
+    leak: f64,
+    tempering: f64,
+) -> FilterParams {
     let n = data.mean_duration.len();
+    let (stages, stay) = chain_from_durations(&data.mean_duration, &data.var_duration, stage_cap);
     FilterParams {
-        stay: stay_from_durations(&data.mean_duration),
+        stay,
+        stages,
+        stage_cap,
         leak,
         tempering,
         initial: smoothed_initial(&data.first, leak, n),
@@ -709,22 +802,15 @@ fn train_inner(
                     first: b.row.error.clone().unwrap_or_default(),
                 });
             }
-            let grid = ctx.grid();
-            filter_table = grid
-                .iter()
-                .zip(&b.filter_csr)
-                .map(|(&(leak, tempering), &c)| FilterRow {
-                    leak,
-                    tempering,
-                    cv_csr_filtered: c,
-                })
-                .collect();
+            filter_table = ctx.filter_search(&b.row.config)?;
+            let csrs: Vec<f64> = filter_table.iter().map(|r| r.cv_csr_filtered).collect();
+            let fb = &filter_table[best_index(&csrs)];
             let _ = ctx.rate;
             let sel = (
                 b.row.config,
-                b.row.leak.zip(b.row.tempering),
+                Some((fb.stage_cap, fb.leak, fb.tempering)),
                 b.row.cv_csr,
-                b.row.cv_csr_filtered,
+                Some(fb.cv_csr_filtered),
             );
             table = scored.into_iter().map(|s| s.row).collect();
             sel
@@ -746,8 +832,8 @@ fn train_inner(
             r
         })
         .collect::<Result<_, _>>()?;
-    let (leak, tempering) = best_filter.unwrap_or((1e-4, 0.2));
-    let filter = fold_filter(&data, leak, tempering);
+    let (stage_cap, leak, tempering) = best_filter.unwrap_or((1, 1e-4, 0.2));
+    let filter = fold_filter(&data, stage_cap, leak, tempering);
     let time_final_s = t_final.elapsed().as_secs_f64();
     let report = TrainReport {
         config: cfg.clone(),

@@ -16,16 +16,44 @@ fn runs() -> Vec<Run> {
 }
 
 /// Each fold's CV score equals what a model trained on that fold's fitting runs alone scores on
-/// the held-out run. If the fold's scaling, mixtures or durations saw the held-out run (or any
-/// other), the numbers would differ.
+/// the held-out run. If the fold's scaling, mixtures or durations (means and, for duration
+/// chains, variances) saw the held-out run (or any other), the numbers would differ.
 #[test]
 fn cv_scores_equal_models_trained_without_the_held_out_run() {
+    // Stage cap 1: the per-configuration row; cap 16: the filter search's chains.
+    for cap in [1, 16] {
+        cv_matches_fold_models(cap);
+    }
+}
+
+fn cv_matches_fold_models(cap: u32) {
     let runs = runs();
-    let cfg = common::fixed(2);
+    let mut cfg = common::fixed(2);
+    // One cap, so that the fold models below get the same kind of chain.
+    cfg.stage_cap_grid = vec![cap];
     let (_, report) = train(&cfg, &runs, None).unwrap();
     assert_eq!(report.folds.len(), 3);
     let row = &report.table[0];
-    let (leak, tempering) = (row.leak.unwrap(), row.tempering.unwrap());
+    let (leak, tempering, expected) = if cap == 1 {
+        (
+            row.leak.unwrap(),
+            row.tempering.unwrap(),
+            row.cv_csr_filtered.unwrap(),
+        )
+    } else {
+        let best = report
+            .filter_table
+            .iter()
+            .find(|r| r.cv_csr_filtered == report.selected_cv_csr_filtered.unwrap())
+            .unwrap();
+        assert_eq!(best.stage_cap, cap);
+        assert!(
+            report.filter.stages.iter().any(|&s| s > 1),
+            "{:?}",
+            report.filter
+        );
+        (best.leak, best.tempering, best.cv_csr_filtered)
+    };
     let phases = report.phases.clone();
     let mut raw = Confusion::new(&phases);
     let mut filt = Confusion::new(&phases);
@@ -53,7 +81,7 @@ fn cv_scores_equal_models_trained_without_the_held_out_run() {
         }
     }
     assert_eq!(raw.csr(), row.cv_csr.unwrap());
-    assert_eq!(filt.csr(), row.cv_csr_filtered.unwrap());
+    assert_eq!(filt.csr(), expected, "cap {cap}");
 }
 
 /// With explicit validation runs, the final mixtures are fitted on the training runs only:
@@ -61,7 +89,9 @@ fn cv_scores_equal_models_trained_without_the_held_out_run() {
 #[test]
 fn validation_runs_do_not_enter_the_fit() {
     let runs = runs();
-    let cfg = common::fixed(2);
+    let mut cfg = common::fixed(2);
+    // A fixed cap: the chain then depends on the training durations only.
+    cfg.stage_cap_grid = vec![16];
     let val = vec![runs[2].clone()];
     let mut poisoned = val.clone();
     if let Some(p) = poisoned[0].phase.as_mut() {
@@ -76,6 +106,7 @@ fn validation_runs_do_not_enter_the_fit() {
     }
     assert_eq!(a.scaling(), b.scaling());
     assert_eq!(a.filter().stay, b.filter().stay);
+    assert_eq!(a.filter().stages, b.filter().stages);
     // The selection score did see the poisoned labels: the test would notice a no-op.
     assert_ne!(ra.table[0].cv_csr, rb.table[0].cv_csr);
 }

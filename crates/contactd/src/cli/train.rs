@@ -43,6 +43,10 @@ pub struct Args {
     /// Select the mixture configuration by the filtered CV CSR instead of the raw one.
     #[arg(long)]
     pub select_filtered: bool,
+    /// Duration-chain stage caps the filter search tries (1 = geometric durations, the
+    /// cheapest filter; each stage costs a few nanoseconds per sample).
+    #[arg(long, value_delimiter = ',', default_value = "1,16,64,256,1024")]
+    pub stage_caps: Vec<u32>,
     /// Use the training sample fractions as priors instead of equal priors.
     #[arg(long)]
     pub trained_priors: bool,
@@ -107,6 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             PriorKind::Equal
         },
+        stage_cap_grid: args.stage_caps,
         tare_s: args.tare,
         max_fit_samples: args.max_fit_samples,
         max_iter: args.max_iter,
@@ -181,10 +186,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{failed} configurations failed to fit (see the report)");
     }
     println!(
-        "selected {}: CV CSR {} raw, {} filtered (leak {:e}, tempering {})",
+        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e}, tempering {})",
         report.selected,
         pct(report.selected_cv_csr),
         pct(report.selected_cv_csr_filtered),
+        report.filter.stage_cap,
+        report.filter.total_stages(),
         report.filter.leak,
         report.filter.tempering
     );
