@@ -49,10 +49,22 @@ fn step_and_skip_do_not_allocate() {
         .collect();
     let mut cfg = common::fixed(3);
     cfg.tare_s = 0.5;
-    let (model, _) = train(&cfg, &runs, None).unwrap();
-    let mut clf = OnlineClassifier::new(&model);
+    let (trained, _) = train(&cfg, &runs, None).unwrap();
+    // The bundled model: duration chains of hundreds of stages.
+    let bundled = contactd_classifier::Model::load(
+        &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/models/shore30.json"),
+    )
+    .unwrap();
+    assert!(bundled.filter().total_stages() > 100);
+    for model in [trained, bundled] {
+        no_alloc_per_sample(&model, &runs[1]);
+    }
+}
+
+fn no_alloc_per_sample(model: &contactd_classifier::Model, test: &contactd_recording::Run) {
+    let mut clf = OnlineClassifier::new(model);
     let mut out = Output::default();
-    let test = &runs[1];
     let before = allocs();
     for (i, w) in test.wrench.iter().enumerate() {
         clf.step(w, &mut out);
