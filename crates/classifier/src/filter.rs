@@ -287,6 +287,10 @@ impl Transition {
 }
 
 /// The running filter. `Clone + Send`; no allocation after [`ForwardFilter::new`].
+///
+/// The belief of stage `s` of phase `j` is `alpha[s] · scale[j]`: the update multiplies whole
+/// phases by their emission, so it is kept as one factor per phase and folded into the next
+/// prediction, and a step makes one pass over the stages.
 #[derive(Clone, Debug)]
 pub struct ForwardFilter {
     n: usize,
@@ -299,9 +303,10 @@ pub struct ForwardFilter {
     /// Initial belief over stages (each phase's mass in its first stage).
     initial: Vec<f64>,
     alpha: Vec<f64>,
-    /// Scratch of the same length as `alpha`.
+    scale: [f64; MAX_PHASES],
+    /// The prediction, written by [`ForwardFilter::predict`]; same length as `alpha`.
     next: Vec<f64>,
-    /// Phase marginals of `alpha`.
+    /// Phase marginals of the belief (`Σ_s alpha[s] · scale[j]`).
     belief: [f64; MAX_PHASES],
     started: bool,
 }
@@ -343,6 +348,7 @@ impl ForwardFilter {
             leak: p.leak,
             tempering: p.tempering,
             alpha: initial.clone(),
+            scale: [1.0; MAX_PHASES],
             next: vec![0.0; total],
             initial,
             belief: [0.0; MAX_PHASES],
@@ -365,6 +371,7 @@ impl ForwardFilter {
     /// Forgets the past: the next sample starts from the initial belief.
     pub fn reset(&mut self) {
         self.alpha.copy_from_slice(&self.initial);
+        self.scale = [1.0; MAX_PHASES];
         self.started = false;
         self.update_belief();
     }
@@ -377,29 +384,41 @@ impl ForwardFilter {
 
     fn update_belief(&mut self) {
         for j in 0..self.n {
-            self.belief[j] = self.alpha[self.start[j]..self.start[j + 1]].iter().sum();
+            let s: f64 = self.alpha[self.start[j]..self.start[j + 1]].iter().sum();
+            self.belief[j] = s * self.scale[j];
         }
     }
 
-    /// `next = alpha · A` (the chain moves, then the leak into each phase's first stage).
-    fn predict(&mut self) {
+    /// `next = belief · A` (the chain moves, then the leak into each phase's first stage);
+    /// returns the predicted mass of each phase. The masses follow from the phase beliefs
+    /// without summing the stages: a phase keeps its mass except what its last stage passes
+    /// on, and gains what the previous phase's last stage passes on.
+    fn predict(&mut self) -> [f64; MAX_PHASES] {
         let n = self.n;
         let keep = 1.0 - self.leak;
         let spread = self.leak / n as f64;
-        // Mass leaving the previous phase's last stage enters this phase's first stage.
+        let mut mass = [0.0; MAX_PHASES];
         let mut carry = 0.0;
         for j in 0..n {
             let (a, b) = (self.start[j], self.start[j + 1]);
-            let q = self.stay[j];
-            let go = 1.0 - q;
+            let go = 1.0 - self.stay[j];
+            let (k_stay, k_go) = (
+                keep * self.stay[j] * self.scale[j],
+                keep * go * self.scale[j],
+            );
             let src = &self.alpha[a..b];
             let dst = &mut self.next[a..b];
-            dst[0] = keep * (src[0] * q + carry) + spread;
-            for (d, w) in dst[1..].iter_mut().zip(src.windows(2)) {
-                *d = keep * (w[1] * q + w[0] * go);
+            let len = src.len();
+            dst[0] = k_stay * src[0] + keep * carry + spread;
+            // Plain zipped slices, so the loop vectorises.
+            for ((d, &here), &before) in dst[1..].iter_mut().zip(&src[1..]).zip(&src[..len - 1]) {
+                *d = k_stay * here + k_go * before;
             }
-            carry = src[src.len() - 1] * go;
+            let leaving = src[len - 1] * self.scale[j] * go;
+            mass[j] = keep * (self.belief[j] - leaving + carry) + spread;
+            carry = leaving;
         }
+        mass
     }
 
     /// One update with the per-phase log-likelihoods `log_lik` (length ≥ `n`); writes the
@@ -420,13 +439,17 @@ impl ForwardFilter {
         if !max.is_finite() {
             return false;
         }
-        if self.started {
-            self.predict();
+        let mut mass = if self.started {
+            self.predict()
         } else {
             self.next.copy_from_slice(&self.initial);
-        }
+            let mut m = [0.0; MAX_PHASES];
+            for (j, m) in m.iter_mut().enumerate().take(n) {
+                *m = self.initial[self.start[j]..self.start[j + 1]].iter().sum();
+            }
+            m
+        };
         let mut emis = [0.0; MAX_PHASES];
-        let mut mass = [0.0; MAX_PHASES];
         let mut z = 0.0;
         for j in 0..n {
             let l = log_lik[j];
@@ -436,18 +459,14 @@ impl ForwardFilter {
             } else {
                 0.0
             };
-            let m: f64 = self.next[self.start[j]..self.start[j + 1]].iter().sum();
-            mass[j] = m * emis[j];
+            mass[j] *= emis[j];
             z += mass[j];
         }
+        std::mem::swap(&mut self.alpha, &mut self.next);
         if z.is_finite() && z > 0.0 {
             let inv = 1.0 / z;
             for j in 0..n {
-                let f = emis[j] * inv;
-                let (a, b) = (self.start[j], self.start[j + 1]);
-                for (dst, &src) in self.alpha[a..b].iter_mut().zip(&self.next[a..b]) {
-                    *dst = src * f;
-                }
+                self.scale[j] = emis[j] * inv;
                 self.belief[j] = mass[j] * inv;
             }
         } else {
@@ -458,6 +477,7 @@ impl ForwardFilter {
             for j in 0..n {
                 self.belief[j] = emis[j] / s;
                 self.alpha[self.start[j]] = self.belief[j];
+                self.scale[j] = 1.0;
             }
         }
         self.started = true;
@@ -476,20 +496,26 @@ impl ForwardFilter {
         if !self.started {
             // The first lost sample is distributed like the initial belief.
             self.alpha.copy_from_slice(&self.initial);
+            self.scale = [1.0; MAX_PHASES];
+            self.update_belief();
             self.started = true;
             k -= 1;
         }
         for _ in 0..k {
-            self.predict();
+            let mass = self.predict();
             std::mem::swap(&mut self.alpha, &mut self.next);
+            self.scale = [1.0; MAX_PHASES];
+            self.belief = mass;
         }
         // Rows of `A` sum to 1, so the mass stays 1 up to rounding; renormalise anyway.
-        let s: f64 = self.alpha.iter().sum();
+        let s: f64 = self.belief[..self.n].iter().sum();
         if s.is_finite() && s > 0.0 {
             let inv = 1.0 / s;
-            self.alpha.iter_mut().for_each(|x| *x *= inv);
+            for j in 0..self.n {
+                self.scale[j] = inv;
+                self.belief[j] *= inv;
+            }
         }
-        self.update_belief();
     }
 }
 
