@@ -8,7 +8,7 @@ use crate::filter::{FilterParams, ForwardFilter};
 use crate::metrics::Confusion;
 use crate::model::MixtureConfig;
 use crate::{DIM, MAX_PHASES};
-use contactd_gmm::{Gmm, GmmParams};
+use contactd_gmm::{Gmm, GmmParams, MultiScorer};
 
 /// EM settings shared by every fit.
 #[derive(Clone, Copy, Debug)]
@@ -56,6 +56,13 @@ pub(crate) fn fit_phase(
         })
 }
 
+/// One scorer for a bank's mixtures; `None` only for an empty bank or mixed dimensions, which
+/// a validated model and the fits (all [`DIM`]) rule out.
+pub(crate) fn multi_scorer(mixtures: &[Gmm]) -> Option<MultiScorer> {
+    let refs: Vec<&Gmm> = mixtures.iter().collect();
+    MultiScorer::new(&refs).ok()
+}
+
 /// Mixtures with their scaling and log-priors.
 #[derive(Clone, Debug)]
 pub(crate) struct Bank {
@@ -71,16 +78,20 @@ impl Bank {
     /// Log-likelihood per phase for every sample of `run` (the same arithmetic as the online
     /// classifier: tare, then standardisation, then the scorer).
     pub(crate) fn score(&self, run: &Prepared) -> Scores {
-        let n = self.mixtures.len();
-        let mut scorers: Vec<_> = self.mixtures.iter().map(|g| g.scorer()).collect();
+        let n = self.mixtures.len().min(MAX_PHASES);
         let mut out: Scores = vec![None; run.len()];
+        let Some(mut scorer) = multi_scorer(&self.mixtures[..n]) else {
+            return out;
+        };
         for (i, x) in &run.feats {
             let mut z = *x;
             self.scaling.apply(&mut z);
             let mut ll = [f64::NEG_INFINITY; MAX_PHASES];
-            for k in 0..n {
-                let l = scorers[k].log_likelihood(&z);
-                ll[k] = if l.is_nan() { f64::NEG_INFINITY } else { l };
+            scorer.log_likelihoods(&z, &mut ll[..n]);
+            for l in &mut ll[..n] {
+                if l.is_nan() {
+                    *l = f64::NEG_INFINITY;
+                }
             }
             out[*i] = Some(ll);
         }

@@ -449,16 +449,21 @@ impl ForwardFilter {
             }
             m
         };
-        let mut emis = [0.0; MAX_PHASES];
-        let mut z = 0.0;
+        // Tempered emissions, four exponentials per call; NaN becomes -inf (compares false),
+        // so it is a zero emission like -inf, as are the unused phases.
+        let mut shifted = [f64::NEG_INFINITY; MAX_PHASES];
         for j in 0..n {
             let l = log_lik[j];
-            // NaN compares false: it becomes a zero emission like -inf.
-            emis[j] = if l > f64::NEG_INFINITY {
-                (self.tempering * (l - max)).exp()
-            } else {
-                0.0
-            };
+            if l > f64::NEG_INFINITY {
+                shifted[j] = self.tempering * (l - max);
+            }
+        }
+        let mut emis = [0.0; MAX_PHASES];
+        for (e, x) in emis.chunks_exact_mut(4).zip(shifted.chunks_exact(4)) {
+            e.copy_from_slice(&contactd_gmm::exp_nonpos4([x[0], x[1], x[2], x[3]]));
+        }
+        let mut z = 0.0;
+        for j in 0..n {
             mass[j] *= emis[j];
             z += mass[j];
         }

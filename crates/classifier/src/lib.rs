@@ -54,5 +54,7 @@ pub use online::{MARGIN_CAP, OnlineClassifier, Output, classify_run};
 
 /// Most phases a model can have (fixed-size per-sample outputs).
 pub const MAX_PHASES: usize = 8;
+// The per-sample softmax and filter take their exponentials four phases at a time.
+const _: () = assert!(MAX_PHASES.is_multiple_of(4));
 /// Feature dimension: the wrench fx fy fz tx ty tz.
 pub const DIM: usize = 6;

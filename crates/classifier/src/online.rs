@@ -1,8 +1,8 @@
 //! The per-sample classifier the daemon runs.
 //!
 //! [`OnlineClassifier::step`] does, for one wrench sample and without allocating: causal tare
-//! (if the model has one), standardisation, each phase's mixture log-likelihood through a
-//! `contactd_gmm::Scorer`, Bayesian posteriors with the model's priors (log-sum-exp), the raw
+//! (if the model has one), standardisation, every phase's mixture log-likelihood in one pass
+//! through a `contactd_gmm::MultiScorer`, Bayesian posteriors with the model's priors (log-sum-exp), the raw
 //! decision (maximum posterior) with its margin, and one step of the left-to-right forward
 //! filter ([`crate::filter`]) with its decision and margin. A non-finite wrench gives
 //! `valid = false` and leaves all state (tare, filter) untouched. Deterministic: the same
@@ -12,7 +12,7 @@ use crate::features::{Scaling, Tare, is_finite};
 use crate::filter::ForwardFilter;
 use crate::model::Model;
 use crate::{DIM, MAX_PHASES};
-use contactd_gmm::Scorer;
+use contactd_gmm::MultiScorer;
 use contactd_recording::Run;
 
 /// Margins are capped here, so they stay finite (and JSON-safe) when the runner-up has zero
@@ -49,7 +49,8 @@ pub struct Output {
 #[derive(Clone)]
 pub struct OnlineClassifier {
     n: usize,
-    scorers: Vec<Scorer>,
+    /// `None` only for a model that failed validation (then every output is invalid).
+    scorer: Option<MultiScorer>,
     log_prior: [f64; MAX_PHASES],
     scaling: Scaling,
     tare: Tare,
@@ -76,12 +77,7 @@ impl OnlineClassifier {
         }
         OnlineClassifier {
             n,
-            scorers: model
-                .mixtures()
-                .iter()
-                .take(n)
-                .map(|g| g.scorer())
-                .collect(),
+            scorer: crate::bank::multi_scorer(&model.mixtures()[..n]),
             log_prior,
             scaling: model.scaling().clone(),
             tare: Tare::new(model.scaling().tare_s, model.sample_rate_hz()),
@@ -110,10 +106,18 @@ impl OnlineClassifier {
         let mut ll = [f64::NEG_INFINITY; MAX_PHASES];
         let mut lp = [f64::NEG_INFINITY; MAX_PHASES];
         let mut max = f64::NEG_INFINITY;
+        let Some(scorer) = self.scorer.as_mut() else {
+            out.valid = false;
+            return;
+        };
+        scorer.log_likelihoods(&x[..DIM], &mut ll[..n]);
         for k in 0..n {
-            let l = self.scorers[k].log_likelihood(&x[..DIM]);
             // NaN (should not happen for finite input) counts as impossible.
-            let l = if l.is_nan() { f64::NEG_INFINITY } else { l };
+            let l = if ll[k].is_nan() {
+                f64::NEG_INFINITY
+            } else {
+                ll[k]
+            };
             ll[k] = l;
             lp[k] = l + self.log_prior[k];
             if lp[k] > max {
@@ -125,11 +129,13 @@ impl OnlineClassifier {
             return;
         }
         self.tare = tare;
+        // Four exponentials per call (MAX_PHASES = 8: at most two calls); phases beyond `n`
+        // are -inf and give 0.
         let mut z = 0.0;
-        for k in 0..n {
-            let e = (lp[k] - max).exp();
-            out.posterior[k] = e;
-            z += e;
+        for (post, lp) in out.posterior.chunks_exact_mut(4).zip(lp.chunks_exact(4)) {
+            let e = contactd_gmm::exp_nonpos4([lp[0] - max, lp[1] - max, lp[2] - max, lp[3] - max]);
+            post.copy_from_slice(&e);
+            z += (e[0] + e[1]) + (e[2] + e[3]);
         }
         let inv = 1.0 / z;
         for k in 0..n {

@@ -95,6 +95,16 @@ pub enum GmmError {
         /// Given length.
         got: usize,
     },
+    /// Mixtures scored together must share their dimension.
+    #[error("mixture {index} has dimension {got}, expected {expected} (that of mixture 0)")]
+    DimMismatch {
+        /// Index of the offending mixture.
+        index: usize,
+        /// Dimension of mixture 0.
+        expected: usize,
+        /// Its dimension.
+        got: usize,
+    },
     /// GMR prediction input contains NaN or infinity.
     #[error("input value {index} is not finite")]
     NonFiniteInput {

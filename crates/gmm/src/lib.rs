@@ -52,18 +52,28 @@ mod gmr;
 mod kernels;
 mod linalg;
 mod model;
+mod multi;
 mod params;
 mod scorer;
 
 pub use error::{GmmError, ModelError};
 pub use gmr::Gmr;
 pub use model::{Gmm, Standardization};
+pub use multi::MultiScorer;
 pub use params::{CovarianceType, FitJob, FitResult, GmmParams, Init, InitCovariance, fit_many};
 pub use scorer::Scorer;
 
 /// Largest dimension served by the unrolled fixed-size kernels (larger dimensions use the
 /// general code path).
 pub const MAX_FIXED_DIM: usize = kernels::MAX_FIXED;
+
+/// `exp(x)` of four values `x <= 0` at once, vectorised (accurate to a few ulp; 0 below −708 and
+/// for −inf; positive inputs are clamped to 0; NaN stays NaN): the exponentials of a per-sample
+/// softmax over a handful of classes.
+#[inline]
+pub fn exp_nonpos4(x: [f64; 4]) -> [f64; 4] {
+    linalg::exp_nonpos_lanes(x)
+}
 
 /// `ln sum_i exp(xs_i)`, computed stably (shifted by the maximum).
 ///

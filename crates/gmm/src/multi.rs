@@ -1,0 +1,389 @@
+//! Several mixtures of one dimension scored on the same sample in one pass: what a classifier
+//! with one mixture per class calls every cycle.
+//!
+//! All components of all mixtures are laid out together in structure-of-arrays blocks of
+//! [`LANES`], so five phases of three components are four SIMD passes instead of five half-empty
+//! ones, and the exponentials of every mixture's log-sum-exp are taken four at a time across
+//! mixtures. Full and diagonal covariances up to [`MAX_FIXED`] dimensions take this path when
+//! every mixture has the same covariance type; anything else is scored mixture by mixture with
+//! [`Scorer`], with the same contract.
+
+use crate::GmmError;
+use crate::kernels::MAX_FIXED;
+use crate::linalg::exp_nonpos_lanes;
+use crate::model::Gmm;
+use crate::scorer::Scorer;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+/// Components per pass.
+const LANES: usize = 4;
+
+#[derive(Clone, Debug)]
+enum Layout {
+    /// Per block: means (`d x LANES`), the packed upper triangle of `U` column by column
+    /// (`d(d+1)/2 x LANES`), log-normalisers (`LANES`).
+    Full(Vec<f64>),
+    /// Per block: means (`d x LANES`), diagonal precision factors (`d x LANES`),
+    /// log-normalisers (`LANES`).
+    Diag(Vec<f64>),
+    /// Mixed covariance types or a large dimension: one scorer per mixture.
+    Each(Vec<Scorer>),
+}
+
+/// Scores one raw sample against several mixtures of the same dimension, without allocating.
+///
+/// `log_likelihoods(x, out)` writes `ln p_k(x)` of every mixture `k` into `out`. Contract for
+/// bad input (never a panic, never an allocation): a wrong length of `x` or `out`, or any NaN or
+/// infinite value in `x`, returns `false` and fills `out` (when its length is right) with NaN; a
+/// finite sample however far from every component gives finite, very negative values.
+/// `Clone + Send + Sync`; clone one per thread.
+#[derive(Clone, Debug)]
+pub struct MultiScorer {
+    dim: usize,
+    /// Component range `[start, end)` of each mixture in the concatenated order.
+    ranges: Vec<(usize, usize)>,
+    layout: Layout,
+    /// Per component slot (padded to a multiple of [`LANES`] with -inf): its log-probability,
+    /// then its exponential.
+    scratch: Vec<f64>,
+}
+
+impl MultiScorer {
+    /// Precomputes the blocks (allocates once).
+    ///
+    /// # Errors
+    /// [`GmmError::InvalidParam`] for an empty list, [`GmmError::DimMismatch`] when the
+    /// mixtures' dimensions differ.
+    pub fn new(models: &[&Gmm]) -> Result<MultiScorer, GmmError> {
+        let Some(first) = models.first() else {
+            return Err(GmmError::InvalidParam {
+                name: "models",
+                value: "[]".into(),
+                expected: "at least one mixture",
+            });
+        };
+        let d = first.dim();
+        for (index, m) in models.iter().enumerate() {
+            if m.dim() != d {
+                return Err(GmmError::DimMismatch {
+                    index,
+                    expected: d,
+                    got: m.dim(),
+                });
+            }
+        }
+        let mut ranges = Vec::with_capacity(models.len());
+        let mut total = 0;
+        for m in models {
+            ranges.push((total, total + m.n_components()));
+            total += m.n_components();
+        }
+        let slots = total.div_ceil(LANES) * LANES;
+        let all_diag = models.iter().all(|m| m.is_diagonal());
+        let all_full = models.iter().all(|m| !m.is_diagonal());
+        let layout = if (1..=MAX_FIXED).contains(&d) && (all_diag || all_full) {
+            let comps: Vec<(&Gmm, usize)> = models
+                .iter()
+                .flat_map(|m| (0..m.n_components()).map(move |c| (*m, c)))
+                .collect();
+            let blocks = pack(d, all_diag, &comps);
+            if all_diag {
+                Layout::Diag(blocks)
+            } else {
+                Layout::Full(blocks)
+            }
+        } else {
+            Layout::Each(models.iter().map(|m| m.scorer()).collect())
+        };
+        Ok(MultiScorer {
+            dim: d,
+            ranges,
+            layout,
+            scratch: vec![f64::NEG_INFINITY; slots],
+        })
+    }
+
+    /// Sample dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Number of mixtures.
+    pub fn n_models(&self) -> usize {
+        self.ranges.len()
+    }
+
+    /// `ln p_k(x)` for every mixture into `out`; see the type docs for bad input.
+    pub fn log_likelihoods(&mut self, x: &[f64], out: &mut [f64]) -> bool {
+        if out.len() != self.ranges.len() {
+            return false;
+        }
+        if x.len() != self.dim || !x.iter().all(|v| v.is_finite()) {
+            out.fill(f64::NAN);
+            return false;
+        }
+        let d = self.dim;
+        match &mut self.layout {
+            Layout::Each(scorers) => {
+                for (o, s) in out.iter_mut().zip(scorers.iter_mut()) {
+                    *o = s.log_likelihood(x);
+                }
+                return true;
+            }
+            Layout::Full(blocks) => {
+                crate::kernels::dispatch_dim!(d, full_blocks(x, blocks, &mut self.scratch))
+            }
+            Layout::Diag(blocks) => {
+                crate::kernels::dispatch_dim!(d, diag_blocks(x, blocks, &mut self.scratch))
+            }
+        }
+        // Each mixture's slots shifted by its maximum (contiguous ranges, no lookups), then
+        // every slot exponentiated four at a time (padding stays -inf and gives 0), then one
+        // sum and one logarithm per mixture.
+        for (k, &(a, b)) in self.ranges.iter().enumerate() {
+            let v = &mut self.scratch[a..b];
+            let mut m = f64::NEG_INFINITY;
+            for &x in v.iter() {
+                m = if x > m { x } else { m };
+            }
+            out[k] = m;
+            if m.is_finite() {
+                v.iter_mut().for_each(|x| *x -= m);
+            }
+        }
+        for chunk in self.scratch.chunks_exact_mut(LANES) {
+            let e = exp_nonpos_lanes([chunk[0], chunk[1], chunk[2], chunk[3]]);
+            chunk.copy_from_slice(&e);
+        }
+        for (k, &(a, b)) in self.ranges.iter().enumerate() {
+            if out[k].is_finite() {
+                let s: f64 = self.scratch[a..b].iter().sum();
+                out[k] += s.ln();
+            }
+        }
+        true
+    }
+}
+
+/// One component's mean, precision factor and log-normaliser.
+type Lane = (Vec<f64>, Vec<f64>, f64);
+
+/// SoA blocks of the given components (padding lanes: zero factors, `-inf` log-normaliser).
+fn pack(d: usize, diag: bool, comps: &[(&Gmm, usize)]) -> Vec<f64> {
+    let n_blocks = comps.len().div_ceil(LANES);
+    let per = if diag { d } else { d * (d + 1) / 2 };
+    let mut out = Vec::with_capacity(n_blocks * (d + per + 1) * LANES);
+    for b in 0..n_blocks {
+        let lanes: Vec<Option<Lane>> = (0..LANES)
+            .map(|l| {
+                comps.get(b * LANES + l).map(|&(m, c)| {
+                    let (u, log_det) = m.raw_precision_factor(c);
+                    let log_norm = m.weights()[c].ln() - 0.5 * d as f64 * LN_2PI + log_det;
+                    (m.component_mean(c), u, log_norm)
+                })
+            })
+            .collect();
+        for i in 0..d {
+            out.extend(
+                lanes
+                    .iter()
+                    .map(|x| x.as_ref().map_or(0.0, |(mu, _, _)| mu[i])),
+            );
+        }
+        if diag {
+            for i in 0..d {
+                out.extend(
+                    lanes
+                        .iter()
+                        .map(|x| x.as_ref().map_or(0.0, |(_, u, _)| u[i * d + i])),
+                );
+            }
+        } else {
+            for j in 0..d {
+                for i in 0..=j {
+                    out.extend(
+                        lanes
+                            .iter()
+                            .map(|x| x.as_ref().map_or(0.0, |(_, u, _)| u[i * d + j])),
+                    );
+                }
+            }
+        }
+        out.extend(
+            lanes
+                .iter()
+                .map(|x| x.as_ref().map_or(f64::NEG_INFINITY, |(_, _, n)| *n)),
+        );
+    }
+    out
+}
+
+/// Component log-probabilities of full-covariance blocks, [`LANES`] per pass.
+#[inline]
+fn full_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
+    if D == 0 || d != D || x.len() < D {
+        return;
+    }
+    let tri = D * (D + 1) / 2;
+    let len = (D + tri + 1) * LANES;
+    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
+    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
+        let at = |t: usize, l: usize| blk[t * LANES + l];
+        let mut diff = [[0.0f64; LANES]; D];
+        for i in 0..D {
+            for l in 0..LANES {
+                diff[i][l] = xs[i] - at(i, l);
+            }
+        }
+        let mut q = [0.0f64; LANES];
+        for j in 0..D {
+            let mut y = [0.0f64; LANES];
+            for i in 0..=j {
+                let t = D + j * (j + 1) / 2 + i;
+                for l in 0..LANES {
+                    y[l] += diff[i][l] * at(t, l);
+                }
+            }
+            for l in 0..LANES {
+                q[l] += y[l] * y[l];
+            }
+        }
+        for l in 0..LANES {
+            out[l] = at(D + tri, l) - 0.5 * q[l];
+        }
+    }
+}
+
+/// Component log-probabilities of diagonal blocks, [`LANES`] per pass.
+#[inline]
+fn diag_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
+    if D == 0 || d != D || x.len() < D {
+        return;
+    }
+    let len = (2 * D + 1) * LANES;
+    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
+        let at = |t: usize, l: usize| blk[t * LANES + l];
+        let mut q = [0.0f64; LANES];
+        for i in 0..D {
+            for l in 0..LANES {
+                let y = (x[i] - at(i, l)) * at(D + i, l);
+                q[l] += y * y;
+            }
+        }
+        for l in 0..LANES {
+            out[l] = at(2 * D, l) - 0.5 * q[l];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{CovarianceType, GmmParams};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn data(d: usize, n: usize, seed: u64) -> Vec<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n * d)
+            .map(|i| {
+                // Three clusters per channel, so several components have work to do.
+                let c = rng.random_range(0..3) as f64 * 4.0;
+                rng.random_range(-1.0..1.0) + c + (i % d) as f64 * (seed as f64)
+            })
+            .collect()
+    }
+
+    fn fit(d: usize, k: usize, cov: CovarianceType, seed: u64) -> Gmm {
+        GmmParams::new(k)
+            .covariance_type(cov)
+            .seed(seed)
+            .fit(&data(d, 300, seed), d)
+            .unwrap()
+            .model
+    }
+
+    #[test]
+    fn matches_each_mixture_scored_alone() {
+        for cov in [
+            CovarianceType::Full,
+            CovarianceType::Diag,
+            CovarianceType::Spherical,
+        ] {
+            for d in [1usize, 3, 6, 9] {
+                // Component counts that leave every remainder mod 4 across the mixtures.
+                let models: Vec<Gmm> = [1usize, 2, 3, 4, 5]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &k)| fit(d, k, cov, i as u64 + 1))
+                    .collect();
+                let refs: Vec<&Gmm> = models.iter().collect();
+                let mut ms = MultiScorer::new(&refs).unwrap();
+                assert_eq!(ms.n_models(), 5);
+                let probe = data(d, 50, 99);
+                let mut out = [0.0; 5];
+                for x in probe.chunks_exact(d) {
+                    assert!(ms.log_likelihoods(x, &mut out));
+                    for (k, m) in models.iter().enumerate() {
+                        let want = m.score_samples(x)[0];
+                        assert!(
+                            (out[k] - want).abs() <= 1e-10 * want.abs().max(1.0),
+                            "{cov:?} d={d} k={k}: {} vs {want}",
+                            out[k]
+                        );
+                    }
+                }
+                // Far from everything: finite, very negative.
+                let far = vec![1e6; d];
+                assert!(ms.log_likelihoods(&far, &mut out));
+                assert!(out.iter().all(|v| v.is_finite() && *v < -1e6));
+            }
+        }
+    }
+
+    #[test]
+    fn many_mixtures() {
+        let models: Vec<Gmm> = (0..70)
+            .map(|i| fit(2, 1 + i % 3, CovarianceType::Full, i as u64 + 1))
+            .collect();
+        let refs: Vec<&Gmm> = models.iter().collect();
+        let mut ms = MultiScorer::new(&refs).unwrap();
+        let mut out = vec![0.0; 70];
+        let x = [0.5, 1.5];
+        assert!(ms.log_likelihoods(&x, &mut out));
+        for (k, m) in models.iter().enumerate() {
+            let want = m.score_samples(&x)[0];
+            assert!(
+                (out[k] - want).abs() <= 1e-10 * want.abs().max(1.0),
+                "k={k}"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_input_is_nan_and_mixed_dimensions_are_refused() {
+        let a = fit(3, 2, CovarianceType::Full, 1);
+        let b = fit(3, 2, CovarianceType::Diag, 2);
+        let c = fit(4, 2, CovarianceType::Full, 3);
+        // Mixed covariance types: scored one by one, same contract.
+        let mut ms = MultiScorer::new(&[&a, &b]).unwrap();
+        let mut out = [0.0; 2];
+        assert!(!ms.log_likelihoods(&[1.0, f64::NAN, 0.0], &mut out));
+        assert!(out.iter().all(|v| v.is_nan()));
+        assert!(!ms.log_likelihoods(&[1.0, 0.0], &mut out));
+        assert!(!ms.log_likelihoods(&[1.0, 0.0, 0.0], &mut [0.0; 3]));
+        assert!(ms.log_likelihoods(&[1.0, 0.0, 0.0], &mut out));
+        assert_eq!(
+            MultiScorer::new(&[&a, &c]).unwrap_err(),
+            GmmError::DimMismatch {
+                index: 1,
+                expected: 3,
+                got: 4
+            }
+        );
+        assert!(matches!(
+            MultiScorer::new(&[]),
+            Err(GmmError::InvalidParam { name: "models", .. })
+        ));
+    }
+}
