@@ -123,6 +123,16 @@ fn start_up_failures_are_errors_that_name_the_key_and_write_nothing() {
     let e = Daemon::start(loopback_config(Some(&bad), Some(&rec))).unwrap_err();
     assert!(matches!(e, DaemonError::Model { .. }), "{e}");
 
+    // A prior material without a prior model (a Config built in code).
+    let mut cfg = loopback_config(None, Some(&rec));
+    cfg.prior.material = Some("shore30".into());
+    let e = Daemon::start(cfg).unwrap_err();
+    assert!(
+        matches!(e, DaemonError::PriorMaterialWithoutModel { .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("prior.material") && e.to_string().contains("prior.model"));
+
     // The FRI port is taken.
     let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut cfg = loopback_config(None, Some(&rec));

@@ -142,6 +142,31 @@ fn regressor_and_predictor_match_the_closed_form() {
 }
 
 #[test]
+fn concurrent_saves_of_one_file_never_mix_and_leave_no_temporary() {
+    let model = single_gaussian_model();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("prior.json");
+    std::thread::scope(|s| {
+        for _ in 0..4 {
+            s.spawn(|| {
+                for _ in 0..10 {
+                    model.save(&path).unwrap();
+                }
+            });
+        }
+    });
+    // Whoever renamed last, the file is one whole model ...
+    let back = PriorModel::load(&path).unwrap();
+    assert_eq!(back.materials(), model.materials());
+    // ... and the folder holds nothing else.
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("prior.json")]);
+}
+
+#[test]
 fn model_file_round_trips_and_is_validated_on_load() {
     let model = single_gaussian_model();
     let dir = tempfile::tempdir().unwrap();

@@ -71,6 +71,15 @@ pub enum DaemonError {
         /// The model's materials.
         known: Vec<String>,
     },
+    /// `prior.material` was set without `prior.model` (a `Config` built in code; the TOML and
+    /// CLI layers refuse it earlier).
+    #[error(
+        "prior.material {material:?}: needs prior.model (the material is looked up in that model)"
+    )]
+    PriorMaterialWithoutModel {
+        /// The value given.
+        material: String,
+    },
     /// The FRI socket could not be bound.
     #[error("fri.listen {addr}: {source}")]
     FriBind {
@@ -264,9 +273,14 @@ impl Daemon {
             }
             None => (None, None),
         };
-        let prior = match &cfg.prior.model {
-            Some(path) => Some(load_prior(path, cfg.prior.material.as_deref())?),
-            None => None,
+        let prior = match (&cfg.prior.model, &cfg.prior.material) {
+            (Some(path), material) => Some(load_prior(path, material.as_deref())?),
+            (None, Some(material)) => {
+                return Err(DaemonError::PriorMaterialWithoutModel {
+                    material: material.clone(),
+                });
+            }
+            (None, None) => None,
         };
         let phases: Vec<String> = model
             .as_ref()
