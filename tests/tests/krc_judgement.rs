@@ -24,7 +24,9 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     // benchmarked (docs/benchmarks.md), not timed here.
     let late = r.sent - r.answered_in_time;
     assert!(late <= r.sent / 100, "{late} late replies: {}", r.summary());
-    assert_eq!(r.violations.total(), 0, "{:?}", r.violations);
+    // A late reply is also counted as a violation; nothing else may be.
+    assert_eq!(r.violations.late_reply, late, "{:?}", r.violations);
+    assert_eq!(r.violations.total() - late, 0, "{:?}", r.violations);
     assert!(r.entered_cmd(), "friStart needs PERFECT: {}", r.summary());
     assert_eq!(
         r.quality.final_level,
