@@ -56,13 +56,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ev.runs.iter().map(|r| &r.name).collect::<Vec<_>>()
     );
     println!(
-        "selected {} (CV CSR {:.2} % raw, {:.2} % filtered; stage cap {} = {:?} stages, leak {:e}, tempering {}), {} configurations, {:.1} s",
+        "selected {} (CV CSR {:.2} % raw, {:.2} % filtered; stage cap {} = {:?} stages, leak {:e} {}, tempering {}), {} configurations, {:.1} s",
         report.selected,
         100.0 * report.selected_cv_csr.unwrap_or(f64::NAN),
         100.0 * report.selected_cv_csr_filtered.unwrap_or(f64::NAN),
         report.filter.stage_cap,
         report.filter.stages,
         report.filter.leak,
+        report.filter.leak_mode,
         report.filter.tempering,
         report.table.len(),
         report.time_total_s

@@ -283,7 +283,7 @@ fn baseline_rows(
         let mut raw = Confusion::new(phases);
         let mut filt = Confusion::new(phases);
         let f = model.filter();
-        let fp = crate::train::fold_filter(data, f.stage_cap, f.leak, f.tempering);
+        let fp = crate::train::fold_filter(data, f.stage_cap, f.leak_mode, f.leak, f.tempering);
         for run in test {
             let s = bank.score(run);
             raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
@@ -375,11 +375,12 @@ fn baseline_rows(
         csr_filtered: Some(filt.csr()),
         train_time_s: report.map_or(f64::NAN, |r| r.time_total_s),
         config: format!(
-            "{}; filter stage cap={} ({} stages) leak={:e} tempering={}",
+            "{}; filter stage cap={} ({} stages) leak={:e} ({}) tempering={}",
             model.config(),
             model.filter().stage_cap,
             model.filter().total_stages(),
             model.filter().leak,
+            model.filter().leak_mode,
             model.filter().tempering
         ),
         note: "selection on training runs only; time is the whole CV search + final fit".into(),

@@ -20,7 +20,11 @@
 //!   cap and at least 1, and `q_j = 1 − r_j / μ_j`. With one stage per phase this is the plain
 //!   left-to-right filter with geometric durations (`q_j = 1 − 1/μ_j`).
 //! * The leak `ε` lets the filter recover from a wrong belief (a phase it left too early, a run
-//!   that starts in the middle): it re-enters any phase at its first stage.
+//!   that starts in the middle): it re-enters any phase at its first stage
+//!   ([`LeakMode::Any`], the formula above). With [`LeakMode::Forward`] it only re-enters
+//!   *later* phases (`ε` of phase `i`'s mass spread evenly over phases `i+1..N`; the last phase
+//!   keeps all of its mass): the filter can then catch up with a phase it missed but never goes
+//!   back, which is what "every run goes through the phases in order" means.
 //! * The tempering exponent `τ ∈ (0, 1]` flattens the emissions: successive wrench samples at
 //!   100 Hz are strongly correlated, so treating them as independent evidence makes the
 //!   filter over-confident. `τ < 1` compensates.
@@ -49,6 +53,26 @@ pub const MAX_STAGES: u32 = 4096;
 /// the chains anyway, and the next observations decide).
 pub const SKIP_CAP: u32 = 1 << 16;
 
+/// Where the leak re-enters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LeakMode {
+    /// Any phase (`ε/N` into each first stage).
+    #[default]
+    Any,
+    /// Only later phases.
+    Forward,
+}
+
+impl std::fmt::Display for LeakMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LeakMode::Any => "any",
+            LeakMode::Forward => "forward",
+        })
+    }
+}
+
 /// The filter's parameters, as stored in the model file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -63,8 +87,11 @@ pub struct FilterParams {
     /// The cap the stage counts were derived with (1 = geometric durations); informational.
     #[serde(default = "one")]
     pub stage_cap: u32,
-    /// Leak `ε` to any phase per sample, in [`LEAK_RANGE`].
+    /// Leak `ε` per sample, in [`LEAK_RANGE`].
     pub leak: f64,
+    /// Where the leak re-enters (model files written before this field: any phase).
+    #[serde(default)]
+    pub leak_mode: LeakMode,
     /// Emission tempering exponent `τ`, in [`TEMPERING_RANGE`].
     pub tempering: f64,
     /// Belief before the first sample (sums to 1), per phase (it starts at the first stage).
@@ -84,6 +111,7 @@ impl FilterParams {
             stages: vec![1; n],
             stage_cap: 1,
             leak: 1e-4,
+            leak_mode: LeakMode::Any,
             tempering: 0.2,
             initial: start_in_first(n),
         }
@@ -299,6 +327,7 @@ pub struct ForwardFilter {
     /// Per-stage stay probability of each phase (1 for the last phase: absorbing).
     stay: [f64; MAX_PHASES],
     leak: f64,
+    leak_mode: LeakMode,
     tempering: f64,
     /// Initial belief over stages (each phase's mass in its first stage).
     initial: Vec<f64>,
@@ -346,6 +375,7 @@ impl ForwardFilter {
             start,
             stay,
             leak: p.leak,
+            leak_mode: p.leak_mode,
             tempering: p.tempering,
             alpha: initial.clone(),
             scale: [1.0; MAX_PHASES],
@@ -389,34 +419,47 @@ impl ForwardFilter {
         }
     }
 
-    /// `next = belief · A` (the chain moves, then the leak into each phase's first stage);
-    /// returns the predicted mass of each phase. The masses follow from the phase beliefs
-    /// without summing the stages: a phase keeps its mass except what its last stage passes
-    /// on, and gains what the previous phase's last stage passes on.
+    /// `next = belief · A` (the chain moves, then the leak into first stages); returns the
+    /// predicted mass of each phase. The masses follow from the phase beliefs without summing
+    /// the stages: a phase keeps its mass except what its last stage passes on, and gains what
+    /// the previous phase's last stage passes on.
     fn predict(&mut self) -> [f64; MAX_PHASES] {
         let n = self.n;
-        let keep = 1.0 - self.leak;
-        let spread = self.leak / n as f64;
+        // Per phase: the share that stays in the chain, and the leak flowing into its first
+        // stage.
+        let mut keep = [1.0 - self.leak; MAX_PHASES];
+        let mut inflow = [self.leak / n as f64; MAX_PHASES];
+        if self.leak_mode == LeakMode::Forward {
+            keep[n - 1] = 1.0;
+            let mut acc = 0.0;
+            for j in 0..n {
+                inflow[j] = acc;
+                if j + 1 < n {
+                    acc += self.leak * self.belief[j] / (n - 1 - j) as f64;
+                }
+            }
+        }
         let mut mass = [0.0; MAX_PHASES];
         let mut carry = 0.0;
         for j in 0..n {
             let (a, b) = (self.start[j], self.start[j + 1]);
             let go = 1.0 - self.stay[j];
             let (k_stay, k_go) = (
-                keep * self.stay[j] * self.scale[j],
-                keep * go * self.scale[j],
+                keep[j] * self.stay[j] * self.scale[j],
+                keep[j] * go * self.scale[j],
             );
             let src = &self.alpha[a..b];
             let dst = &mut self.next[a..b];
             let len = src.len();
-            dst[0] = k_stay * src[0] + keep * carry + spread;
+            // `carry` already carries the previous phase's keep factor (its row of `A`).
+            dst[0] = k_stay * src[0] + carry + inflow[j];
             // Plain zipped slices, so the loop vectorises.
             for ((d, &here), &before) in dst[1..].iter_mut().zip(&src[1..]).zip(&src[..len - 1]) {
                 *d = k_stay * here + k_go * before;
             }
             let leaving = src[len - 1] * self.scale[j] * go;
-            mass[j] = keep * (self.belief[j] - leaving + carry) + spread;
-            carry = leaving;
+            mass[j] = keep[j] * (self.belief[j] - leaving) + carry + inflow[j];
+            carry = keep[j] * leaving;
         }
         mass
     }
@@ -539,12 +582,23 @@ pub fn stage_matrix(p: &FilterParams) -> (Vec<Vec<f64>>, Vec<usize>) {
     for u in 0..total {
         let j = owner[u];
         let q = if j + 1 == n { 1.0 } else { p.stay[j] };
-        a[u][u] += (1.0 - p.leak) * q;
+        let forward = p.leak_mode == LeakMode::Forward;
+        let keep = if forward && j + 1 == n {
+            1.0
+        } else {
+            1.0 - p.leak
+        };
+        a[u][u] += keep * q;
         if u + 1 < total {
-            a[u][u + 1] += (1.0 - p.leak) * (1.0 - q);
+            a[u][u + 1] += keep * (1.0 - q);
         }
         for &f in &firsts {
-            a[u][f] += p.leak / n as f64;
+            let target = owner[f];
+            if !forward {
+                a[u][f] += p.leak / n as f64;
+            } else if target > j {
+                a[u][f] += p.leak / (n - 1 - j) as f64;
+            }
         }
     }
     (a, owner)
@@ -620,6 +674,7 @@ mod tests {
             stay,
             stages: vec![],
             stage_cap: 1,
+            leak_mode: LeakMode::Any,
             leak: rng.random_range(0.001..0.2),
             tempering: rng.random_range(0.1..1.0),
             initial,
@@ -630,6 +685,9 @@ mod tests {
         let mut p = params(n, rng);
         p.stages = (0..n).map(|_| rng.random_range(1..=max_stages)).collect();
         p.stage_cap = max_stages;
+        if rng.random_range(0..2) == 1 {
+            p.leak_mode = LeakMode::Forward;
+        }
         p
     }
 
@@ -701,6 +759,49 @@ mod tests {
             out.push(mass.iter().map(|m| m / z).collect());
         }
         out
+    }
+
+    #[test]
+    fn stage_matrices_are_stochastic_and_forward_leaks_never_go_back() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        for _ in 0..20 {
+            let p = staged(5, 4, &mut rng);
+            let (a, owner) = stage_matrix(&p);
+            for (u, row) in a.iter().enumerate() {
+                let s: f64 = row.iter().sum();
+                assert!((s - 1.0).abs() < 1e-12, "row {u} sums to {s}");
+                if p.leak_mode == LeakMode::Forward {
+                    for (v, &x) in row.iter().enumerate() {
+                        assert!(owner[v] >= owner[u] || x == 0.0, "{u} -> {v}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_forward_leak_catches_up_but_never_goes_back() {
+        for mode in [LeakMode::Forward, LeakMode::Any] {
+            let mut p = FilterParams::default_for(3, 1e6);
+            p.leak = 1e-3;
+            p.leak_mode = mode;
+            let mut f = ForwardFilter::new(&p);
+            let mut out = [0.0; MAX_PHASES];
+            // Phase 0 is ruled out (zero emission), the evidence is for the last phase: it is
+            // reached through the leak, skipping phase 1.
+            for _ in 0..20 {
+                f.step(&[f64::NEG_INFINITY, -20.0, 0.0], &mut out);
+            }
+            assert!(out[2] > 0.99 && out[0] == 0.0, "{mode}: {out:?}");
+            // Then evidence for phase 0: only the leak to any phase can go back there.
+            for _ in 0..40 {
+                f.step(&[0.0, -20.0, -20.0], &mut out);
+            }
+            match mode {
+                LeakMode::Forward => assert!(out[2] > 0.99 && out[0] == 0.0, "{out:?}"),
+                LeakMode::Any => assert!(out[0] > 0.99, "{out:?}"),
+            }
+        }
     }
 
     #[test]
@@ -815,6 +916,7 @@ mod tests {
                 stages,
                 stage_cap: 4096,
                 leak: 1e-9,
+                leak_mode: LeakMode::Any,
                 tempering: 1.0,
                 initial: start_in_first(3),
             };
@@ -840,6 +942,7 @@ mod tests {
         let flat = [0.0; 5];
         let mut staged = p.clone();
         staged.stages = vec![3, 1, 5, 2, 4];
+        staged.leak_mode = LeakMode::Forward;
         for (p, missing) in [1u32, 2, 3, 7, 64, 1000]
             .into_iter()
             .flat_map(|m| [(&p, m), (&staged, m)])
@@ -897,6 +1000,7 @@ mod tests {
             stages: vec![],
             stage_cap: 1,
             leak: 1e-3,
+            leak_mode: LeakMode::Any,
             tempering: 1.0,
             initial: vec![0.0, 0.0, 1.0],
         };

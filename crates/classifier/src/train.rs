@@ -23,7 +23,9 @@ use crate::bank::{Bank, EmOptions, confusion, decide_filtered, fit_phase};
 use crate::cv::{self, RunRef};
 use crate::data::{FitData, Prepared, phase_names, rate_of};
 use crate::error::ClassifierError;
-use crate::filter::{FilterParams, LEAK_RANGE, MAX_STAGES, TEMPERING_RANGE, chain_from_durations};
+use crate::filter::{
+    FilterParams, LEAK_RANGE, LeakMode, MAX_STAGES, TEMPERING_RANGE, chain_from_durations,
+};
 use crate::metrics::Confusion;
 use crate::model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
 use contactd_gmm::Gmm;
@@ -77,6 +79,11 @@ pub struct TrainConfig {
     /// Duration-chain stage caps tried for the selected configuration (1 = geometric
     /// durations; every configuration of the search is scored with 1).
     pub stage_cap_grid: Vec<u32>,
+    /// Leak modes tried for the selected configuration, in order of preference on equal CV
+    /// CSR (every configuration of the search is scored with [`LeakMode::Any`]). The default
+    /// puts [`LeakMode::Forward`] first: the phases' order is known, so a filter that may go
+    /// back against it has to earn that by a better CV score.
+    pub leak_mode_grid: Vec<LeakMode>,
     /// Filter tempering values tried.
     pub tempering_grid: Vec<f64>,
     /// Criterion for the mixture configuration.
@@ -109,6 +116,7 @@ impl Default for TrainConfig {
             search: Search::Staged { refine: 3 },
             leak_grid: vec![1e-12, 1e-9, 1e-6, 1e-4, 1e-2],
             stage_cap_grid: vec![1, 16, 64, 256, 1024],
+            leak_mode_grid: vec![LeakMode::Forward, LeakMode::Any],
             tempering_grid: vec![0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
             select_by: SelectBy::Raw,
             priors: PriorKind::Equal,
@@ -201,6 +209,13 @@ impl TrainConfig {
                 &format!("non-empty, each in 1..={MAX_STAGES}"),
             );
         }
+        if self.leak_mode_grid.is_empty() {
+            return bad(
+                "leak_mode_grid",
+                "[]".into(),
+                "at least one of any, forward",
+            );
+        }
         if !(self.tare_s.is_finite() && (0.0..=60.0).contains(&self.tare_s)) {
             return bad("tare_s", self.tare_s.to_string(), "0..=60 s");
         }
@@ -262,6 +277,9 @@ pub struct FilterRow {
     /// Stage cap of the duration chains (1 = geometric durations).
     #[serde(default = "one")]
     pub stage_cap: u32,
+    /// Leak mode.
+    #[serde(default)]
+    pub leak_mode: LeakMode,
     /// Leak.
     pub leak: f64,
     /// Tempering.
@@ -415,7 +433,7 @@ impl CvContext<'_> {
                     let scores = bank.score(run);
                     raw.merge(&confusion(self.phases, &run.labels, &bank.decide(&scores)));
                     for (g, &(leak, tempering)) in grid.iter().enumerate() {
-                        let p = fold_filter(data, 1, leak, tempering);
+                        let p = fold_filter(data, 1, LeakMode::Any, leak, tempering);
                         filt[g].merge(&confusion(
                             self.phases,
                             &run.labels,
@@ -481,8 +499,8 @@ impl CvContext<'_> {
 }
 
 impl CvContext<'_> {
-    /// The whole filter grid (stage cap × leak × tempering, cap-major, so cheaper filters win
-    /// ties) on the held-out scores of `config`, refitted fold by fold (the same deterministic
+    /// The whole filter grid (stage cap × leak mode × leak × tempering, cap-major, so cheaper
+    /// filters win ties) on the held-out scores of `config`, refitted fold by fold (the same deterministic
     /// fits as in [`CvContext::score`]). Returns the rows in grid order.
     fn filter_search(&self, config: &MixtureConfig) -> Result<Vec<FilterRow>, ClassifierError> {
         let n = self.phases.len();
@@ -517,16 +535,18 @@ impl CvContext<'_> {
             .collect();
         let mut grid = Vec::new();
         for &cap in &self.cfg.stage_cap_grid {
-            for &(leak, tempering) in &self.grid() {
-                grid.push((cap, leak, tempering));
+            for &mode in &self.cfg.leak_mode_grid {
+                for &(leak, tempering) in &self.grid() {
+                    grid.push((cap, mode, leak, tempering));
+                }
             }
         }
         Ok(grid
             .par_iter()
-            .map(|&(stage_cap, leak, tempering)| {
+            .map(|&(stage_cap, leak_mode, leak, tempering)| {
                 let mut c = Confusion::new(self.phases);
                 for (f, run, scores) in &scored {
-                    let p = fold_filter(&self.fold_data[*f], stage_cap, leak, tempering);
+                    let p = fold_filter(&self.fold_data[*f], stage_cap, leak_mode, leak, tempering);
                     c.merge(&confusion(
                         self.phases,
                         &run.labels,
@@ -535,6 +555,7 @@ impl CvContext<'_> {
                 }
                 FilterRow {
                     stage_cap,
+                    leak_mode,
                     leak,
                     tempering,
                     cv_csr_filtered: c.csr(),
@@ -560,6 +581,7 @@ fn best_index(v: &[f64]) -> usize {
 pub(crate) fn fold_filter(
     data: &FitData,
     stage_cap: u32,
+    leak_mode: LeakMode,
     leak: f64,
     tempering: f64,
 ) -> FilterParams {
@@ -570,6 +592,7 @@ pub(crate) fn fold_filter(
         stages,
         stage_cap,
         leak,
+        leak_mode,
         tempering,
         initial: smoothed_initial(&data.first, leak, n),
     }
@@ -808,7 +831,7 @@ fn train_inner(
             let _ = ctx.rate;
             let sel = (
                 b.row.config,
-                Some((fb.stage_cap, fb.leak, fb.tempering)),
+                Some((fb.stage_cap, fb.leak_mode, fb.leak, fb.tempering)),
                 b.row.cv_csr,
                 Some(fb.cv_csr_filtered),
             );
@@ -832,8 +855,9 @@ fn train_inner(
             r
         })
         .collect::<Result<_, _>>()?;
-    let (stage_cap, leak, tempering) = best_filter.unwrap_or((1, 1e-4, 0.2));
-    let filter = fold_filter(&data, stage_cap, leak, tempering);
+    let (stage_cap, leak_mode, leak, tempering) =
+        best_filter.unwrap_or((1, LeakMode::Any, 1e-4, 0.2));
+    let filter = fold_filter(&data, stage_cap, leak_mode, leak, tempering);
     let time_final_s = t_final.elapsed().as_secs_f64();
     let report = TrainReport {
         config: cfg.clone(),

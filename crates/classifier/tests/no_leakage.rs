@@ -2,6 +2,7 @@
 
 mod common;
 
+use contactd_classifier::filter::LeakMode;
 use contactd_classifier::metrics::Confusion;
 use contactd_classifier::train::train;
 use contactd_classifier::{Model, ModelParts, classify_run};
@@ -34,8 +35,10 @@ fn cv_matches_fold_models(cap: u32) {
     let (_, report) = train(&cfg, &runs, None).unwrap();
     assert_eq!(report.folds.len(), 3);
     let row = &report.table[0];
-    let (leak, tempering, expected) = if cap == 1 {
+    // The per-configuration rows are scored with a leak to any phase.
+    let (leak_mode, leak, tempering, expected) = if cap == 1 {
         (
+            LeakMode::Any,
             row.leak.unwrap(),
             row.tempering.unwrap(),
             row.cv_csr_filtered.unwrap(),
@@ -52,7 +55,12 @@ fn cv_matches_fold_models(cap: u32) {
             "{:?}",
             report.filter
         );
-        (best.leak, best.tempering, best.cv_csr_filtered)
+        (
+            best.leak_mode,
+            best.leak,
+            best.tempering,
+            best.cv_csr_filtered,
+        )
     };
     let phases = report.phases.clone();
     let mut raw = Confusion::new(&phases);
@@ -68,6 +76,7 @@ fn cv_matches_fold_models(cap: u32) {
         // Same filter setting as the CV row, with the fold model's own durations.
         let mut parts: ModelParts = m.parts().clone();
         parts.filter.leak = leak;
+        parts.filter.leak_mode = leak_mode;
         parts.filter.tempering = tempering;
         let n = phases.len() as f64;
         parts.filter.initial = (0..phases.len())

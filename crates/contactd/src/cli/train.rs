@@ -186,13 +186,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{failed} configurations failed to fit (see the report)");
     }
     println!(
-        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e}, tempering {})",
+        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e} {}, tempering {})",
         report.selected,
         pct(report.selected_cv_csr),
         pct(report.selected_cv_csr_filtered),
         report.filter.stage_cap,
         report.filter.total_stages(),
         report.filter.leak,
+        report.filter.leak_mode,
         report.filter.tempering
     );
     for w in &report.warnings {
