@@ -155,14 +155,57 @@ impl MultiScorer {
             let e = exp_nonpos_lanes([chunk[0], chunk[1], chunk[2], chunk[3]]);
             chunk.copy_from_slice(&e);
         }
-        for (k, &(a, b)) in self.ranges.iter().enumerate() {
-            if out[k].is_finite() {
-                let s: f64 = self.scratch[a..b].iter().sum();
-                out[k] += s.ln();
+        // Sums (each ≥ 1: the maximum contributes exp(0)), then their logarithms four at a
+        // time.
+        for (outs, ranges) in out.chunks_mut(LANES).zip(self.ranges.chunks(LANES)) {
+            let mut sums = [1.0; LANES];
+            for (s, &(a, b)) in sums.iter_mut().zip(ranges) {
+                *s = self.scratch[a..b].iter().sum();
+            }
+            let logs = ln_lanes(sums);
+            for (o, l) in outs.iter_mut().zip(logs) {
+                if o.is_finite() {
+                    *o += l;
+                }
             }
         }
         true
     }
+}
+
+/// `ln x` of four positive, normal values at once (fdlibm's `__ieee754_log` reduction and
+/// polynomial, branch-free so that it vectorises; within 1 ulp of libm for every positive
+/// normal input, which the tests check).
+#[inline]
+fn ln_lanes(x: [f64; LANES]) -> [f64; LANES] {
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    const LG: [f64; 7] = [
+        6.666_666_666_666_735_130e-1,
+        3.999_999_999_940_941_908e-1,
+        2.857_142_874_366_239_149e-1,
+        2.222_219_843_214_978_396e-1,
+        1.818_357_216_161_805_012e-1,
+        1.531_383_769_920_937_332e-1,
+        1.479_819_860_511_658_591e-1,
+    ];
+    // Shift the mantissa into [sqrt(2)/2, sqrt(2)) and move the rest into the exponent k.
+    const SQRT_HALF_BITS: u64 = 0x3fe6_a09e_667f_3bcd;
+    const ONE_BITS: u64 = 0x3ff0_0000_0000_0000;
+    std::array::from_fn(|l| {
+        let ix = x[l].to_bits().wrapping_add(ONE_BITS - SQRT_HALF_BITS);
+        let k = ((ix >> 52) as i64 - 1023) as f64;
+        let m = f64::from_bits((ix & 0x000f_ffff_ffff_ffff) + SQRT_HALF_BITS);
+        let f = m - 1.0;
+        let hfsq = 0.5 * f * f;
+        let s = f / (2.0 + f);
+        let z = s * s;
+        let w = z * z;
+        let t1 = w * (LG[1] + w * (LG[3] + w * LG[5]));
+        let t2 = z * (LG[0] + w * (LG[2] + w * (LG[4] + w * LG[6])));
+        let r = t2 + t1;
+        s * (hfsq + r) + k * LN2_LO - hfsq + f + k * LN2_HI
+    })
 }
 
 /// One component's mean, precision factor and log-normaliser.
@@ -337,6 +380,29 @@ mod tests {
                 let far = vec![1e6; d];
                 assert!(ms.log_likelihoods(&far, &mut out));
                 assert!(out.iter().all(|v| v.is_finite() && *v < -1e6));
+            }
+        }
+    }
+
+    #[test]
+    fn ln_lanes_is_within_one_ulp_of_libm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let ulp = |a: f64, b: f64| (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs();
+        let mut xs: Vec<f64> = vec![1.0, 1.0 + f64::EPSILON, 2.0, 0.5, 1e-300, 1e300, 64.0];
+        xs.extend((0..20_000).map(|_| rng.random_range(1.0..100.0)));
+        xs.extend((0..20_000).map(|_| 10f64.powf(rng.random_range(-300.0..300.0))));
+        for c in xs.chunks(LANES) {
+            let mut v = [1.0; LANES];
+            v[..c.len()].copy_from_slice(c);
+            let got = ln_lanes(v);
+            for l in 0..c.len() {
+                let want = v[l].ln();
+                assert!(
+                    ulp(got[l], want) <= 1 || (got[l] - want).abs() < 1e-300,
+                    "ln({}) = {} vs {want}",
+                    v[l],
+                    got[l]
+                );
             }
         }
     }
