@@ -416,6 +416,11 @@ struct Work {
     rdiff: Vec<f64>,
     /// Weighted scatter of one component, `d x d` (lower triangle used).
     scatter: Vec<f64>,
+    /// Fused full-covariance pass: log-probabilities of one block (`k x EM_BLOCK`), the
+    /// per-component constants and sufficient statistics (`k x stats_len(d)`).
+    logp: Vec<f64>,
+    cst: Vec<f64>,
+    stats: Vec<f64>,
 }
 
 /// Samples per M-step block: 2 x 6 x 128 x 8 B = 12 KiB of block buffers for the wrench (64,
@@ -433,7 +438,15 @@ pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run,
         diff: vec![0.0; d * M_STEP_BLOCK],
         rdiff: vec![0.0; d * M_STEP_BLOCK],
         scatter: vec![0.0; d * d],
+        logp: Vec::new(),
+        cst: vec![0.0; k],
+        stats: Vec::new(),
     };
+    let fused = p.covariance_type == CovarianceType::Full && (1..=kernels::MAX_FIXED).contains(&d);
+    if fused {
+        work.logp = vec![0.0; k * kernels::EM_BLOCK];
+        work.stats = vec![0.0; k * kernels::stats_len(d)];
+    }
     let mut st = State {
         weights: vec![0.0; k],
         means: vec![0.0; k * d],
@@ -489,8 +502,14 @@ pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run,
     for it in 1..=p.max_iter {
         n_iter = it;
         let prev = lower_bound;
-        lower_bound = e_step(prep, &st, &mut work);
-        let nk = m_step(prep, p, &mut work, &mut st);
+        let nk;
+        (lower_bound, nk) = match fused_iteration(prep, p, &mut work, &mut st) {
+            Some(v) => v,
+            None => {
+                let lb = e_step(prep, &st, &mut work);
+                (lb, m_step(prep, p, &mut work, &mut st))
+            }
+        };
         let total: f64 = nk.iter().sum();
         for (w, nk) in st.weights.iter_mut().zip(&nk) {
             *w = nk / total;
@@ -698,6 +717,72 @@ fn e_step(prep: &Prepared, st: &State, work: &mut Work) -> f64 {
         }
     }
     linalg::sum(&work.lse) / n as f64
+}
+
+/// E-step and M-step of one iteration in one pass over the data (full covariance, `d <=
+/// MAX_FIXED`): returns the lower bound and `N_k` (weights are left to the caller), or `None`
+/// when this shape takes the two-pass path.
+///
+/// The kernel accumulates about the E-step means `m0`: `R = sum r`, `T = sum r (x - m0)`,
+/// `S = sum r (x - m0)(x - m0)^T`. scikit-learn's M-step is then exactly
+/// `mu = (R m0 + T) / N_k` and, with `e = mu - m0`,
+/// `Sigma = (S - e T^T - T e^T + R e e^T) / N_k + reg I`, i.e. `sum r (x - mu)(x - mu)^T / N_k`.
+/// Centring on the previous mean (close to the new one) keeps the update free of cancellation.
+fn fused_iteration(
+    prep: &Prepared,
+    p: &GmmParams,
+    work: &mut Work,
+    st: &mut State,
+) -> Option<(f64, Vec<f64>)> {
+    let (n, d, k) = (prep.n, prep.d, prep.k);
+    if prep.cov_type != CovarianceType::Full || work.stats.is_empty() || d > kernels::MAX_FIXED {
+        return None;
+    }
+    for c in 0..k {
+        work.cst[c] = st.weights[c].ln() - 0.5 * d as f64 * LN_2PI + st.log_det[c];
+    }
+    if !kernels::em_pass_full(
+        d,
+        &prep.xt,
+        n,
+        &st.means,
+        &st.prec,
+        &work.cst,
+        &mut work.lse,
+        &mut work.logp,
+        &mut work.stats,
+    ) {
+        return None;
+    }
+    let lower_bound = linalg::sum(&work.lse) / n as f64;
+    let sl = kernels::stats_len(d);
+    let mut nks = vec![0.0; k];
+    for c in 0..k {
+        let s = &work.stats[c * sl..(c + 1) * sl];
+        let r = s[0];
+        let nk = r + NK_EPS;
+        nks[c] = nk;
+        let t = &s[1..1 + d];
+        let mut e = [0.0f64; kernels::MAX_FIXED];
+        for i in 0..d {
+            let m0 = st.means[c * d + i];
+            let mu = (m0 * r + t[i]) / nk;
+            e[i] = mu - m0;
+            st.means[c * d + i] = mu;
+        }
+        let cov = &mut st.covs[c * d * d..(c + 1) * d * d];
+        let mut q = 1 + d;
+        for i in 0..d {
+            for j in 0..=i {
+                let v = (s[q] - e[i] * t[j] - t[i] * e[j] + r * e[i] * e[j]) / nk;
+                cov[i * d + j] = v;
+                cov[j * d + i] = v;
+                q += 1;
+            }
+            cov[i * d + i] += p.reg_covar;
+        }
+    }
+    Some((lower_bound, nks))
 }
 
 /// M-step from `work.resp` into `st` (weights are left to the caller); returns `N_k`.
@@ -924,4 +1009,79 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
         kernels::assign(d, xt, n, &centers, &mut labels, &mut bestd);
     }
     labels
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::RngExt;
+
+    fn max_rel(a: &[f64], b: &[f64]) -> f64 {
+        let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / scale.max(1e-300))
+            .fold(0.0, f64::max)
+    }
+
+    /// The fused one-pass iteration gives scikit-learn's E-step and M-step, the same as the
+    /// two-pass path, for every fixed dimension and for sample counts below, at and across
+    /// block boundaries (including a component far from every sample, whose blocks are skipped).
+    #[test]
+    fn fused_iteration_matches_two_pass() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for d in 1..=kernels::MAX_FIXED {
+            for n in [5usize, 128, 129, 300] {
+                let k = 3;
+                let data: Vec<f64> = (0..n * d)
+                    .map(|i| rng.random::<f64>() * 4.0 + (i % d) as f64)
+                    .collect();
+                let p = GmmParams::new(k).covariance_type(CovarianceType::Full);
+                let prep = Prepared::new(&p, &data, d).unwrap();
+                let mut st = State {
+                    weights: vec![0.5, 0.3, 0.2],
+                    means: (0..k * d).map(|i| data[(i * 7) % (n * d)]).collect(),
+                    covs: vec![0.0; k * d * d],
+                    prec: vec![0.0; k * d * d],
+                    log_det: vec![0.0; k],
+                };
+                // Component 2 sits far away: all its responsibilities underflow to 0.
+                for i in 0..d {
+                    st.means[2 * d + i] = 1e4;
+                }
+                for c in 0..k {
+                    for i in 0..d {
+                        for j in 0..d {
+                            st.covs[c * d * d + i * d + j] = if i == j { 1.5 } else { 0.3 };
+                        }
+                    }
+                }
+                compute_precisions(&prep, &mut st).unwrap();
+                let mut work = Work {
+                    resp: vec![0.0; k * n],
+                    lse: vec![0.0; n],
+                    maxv: vec![0.0; n],
+                    sumv: vec![0.0; n],
+                    diff: vec![0.0; d * M_STEP_BLOCK],
+                    rdiff: vec![0.0; d * M_STEP_BLOCK],
+                    scatter: vec![0.0; d * d],
+                    logp: vec![0.0; k * kernels::EM_BLOCK],
+                    cst: vec![0.0; k],
+                    stats: vec![0.0; k * kernels::stats_len(d)],
+                };
+                let mut two = st.clone();
+                let lb2 = e_step(&prep, &two, &mut work);
+                let lse2 = work.lse.clone();
+                let nk2 = m_step(&prep, &p, &mut work, &mut two);
+                let (lb1, nk1) = fused_iteration(&prep, &p, &mut work, &mut st).unwrap();
+                let ctx = format!("d = {d}, n = {n}");
+                assert!((lb1 - lb2).abs() <= 1e-13 * lb2.abs(), "{ctx}: {lb1} {lb2}");
+                assert!(max_rel(&work.lse, &lse2) < 1e-13, "{ctx}");
+                assert!(max_rel(&nk1, &nk2) < 1e-13, "{ctx}");
+                assert!(max_rel(&st.means, &two.means) < 1e-12, "{ctx}");
+                assert!(max_rel(&st.covs, &two.covs) < 1e-12, "{ctx}");
+                assert!(nk1[2] < 1e-12, "{ctx}: far component got mass {}", nk1[2]);
+            }
+        }
+    }
 }

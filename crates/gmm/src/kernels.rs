@@ -187,3 +187,241 @@ fn assign_d<const D: usize>(
     }
     crate::linalg::sum(best)
 }
+
+/// Samples per block of the fused EM pass: the block's columns, its `k` log-probabilities and
+/// the centred / weighted copies stay in L1 (`k = 20`, `D = 6`: about 33 KiB).
+pub(crate) const EM_BLOCK: usize = 128;
+
+/// Sufficient statistics per component in [`em_pass_full`]: `R`, `T` (`d`), packed lower `S`.
+pub(crate) const fn stats_len(d: usize) -> usize {
+    1 + d + d * (d + 1) / 2
+}
+
+/// One fused E-step and M-step accumulation for full covariances, block by block.
+///
+/// For each sample `s` and component `c` (mean `m_c`, upper precision factor `U_c`, constant
+/// `cst_c`) it computes `log p_cs = cst_c - 0.5 |U_c^T (x_s - m_c)|^2`, the per-sample
+/// log-sum-exp into `lse[s]` and the responsibilities `r_cs = exp(log p_cs - lse_s)` (as
+/// scikit-learn's `_e_step`), and accumulates about the E-step mean (`d = x_s - m_c`)
+/// `R_c = sum r`, `T_c = sum r d` and `S_c = sum r d d^T` (lower triangle, packed row by row) into
+/// `stats` (`k x stats_len(d)`), from which the caller forms scikit-learn's M-step. One pass
+/// over the data per iteration; responsibilities never leave L1.
+///
+/// Returns false (and does nothing) when `d` has no fixed-size kernel or a buffer is too short;
+/// `logp` is scratch of `k x EM_BLOCK`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn em_pass_full(
+    d: usize,
+    xt: &[f64],
+    n: usize,
+    means: &[f64],
+    prec: &[f64],
+    cst: &[f64],
+    lse: &mut [f64],
+    logp: &mut [f64],
+    stats: &mut [f64],
+) -> bool {
+    match d {
+        1 => em_pass_full_d::<1>(xt, n, means, prec, cst, lse, logp, stats),
+        2 => em_pass_full_d::<2>(xt, n, means, prec, cst, lse, logp, stats),
+        3 => em_pass_full_d::<3>(xt, n, means, prec, cst, lse, logp, stats),
+        4 => em_pass_full_d::<4>(xt, n, means, prec, cst, lse, logp, stats),
+        5 => em_pass_full_d::<5>(xt, n, means, prec, cst, lse, logp, stats),
+        6 => em_pass_full_d::<6>(xt, n, means, prec, cst, lse, logp, stats),
+        7 => em_pass_full_d::<7>(xt, n, means, prec, cst, lse, logp, stats),
+        8 => em_pass_full_d::<8>(xt, n, means, prec, cst, lse, logp, stats),
+        _ => false,
+    }
+}
+
+/// Lanes of the scatter accumulation: four samples at a time (two SSE2 registers per
+/// accumulator), so even the first rows, with one or two products, run several independent
+/// addition chains.
+const L: usize = 4;
+
+/// Sum of four lanes in register order `(0, 1) (2, 3)`: one vertical addition, then one
+/// horizontal (any other pairing costs shuffles).
+#[inline(always)]
+fn reduce4(a: [f64; L]) -> f64 {
+    (a[0] + a[2]) + (a[1] + a[3])
+}
+
+/// Row `I` of the block's scatter: with `a = r dd_I`, `T_I += sum a` and `S_Ij += sum a dd_j`
+/// for `j <= I` (`st` is one component's statistics, see [`stats_len`]). `a` is formed once per
+/// chunk of samples and multiplied into the row's `I + 1` accumulators.
+#[inline(always)]
+fn scatter_row<const D: usize, const I: usize>(
+    r: &[f64; EM_BLOCK],
+    dd: &[[f64; EM_BLOCK]; D],
+    st: &mut [f64],
+) {
+    if I >= D || st.len() < stats_len(D) {
+        return;
+    }
+    let p = 1 + D + I * (I + 1) / 2;
+    let (head, row) = st.split_at_mut(p);
+    let (t, s) = (&mut head[1 + I], &mut row[..I + 1]);
+    if I < 5 {
+        scatter_lanes::<D, I, 4>(r, dd, t, s);
+    } else {
+        // Six or more products: two lanes are enough independent chains, and four would not
+        // fit the sixteen SSE2 registers.
+        scatter_lanes::<D, I, 2>(r, dd, t, s);
+    }
+}
+
+#[inline(always)]
+fn scatter_lanes<const D: usize, const I: usize, const W: usize>(
+    r: &[f64; EM_BLOCK],
+    dd: &[[f64; EM_BLOCK]; D],
+    t: &mut f64,
+    s: &mut [f64],
+) {
+    let mut tacc = [0.0f64; W];
+    let mut acc = [[0.0f64; W]; MAX_FIXED];
+    for ch in 0..EM_BLOCK / W {
+        let a: [f64; W] = std::array::from_fn(|l| r[ch * W + l] * dd[I][ch * W + l]);
+        for l in 0..W {
+            tacc[l] += a[l];
+        }
+        for j in 0..=I {
+            for l in 0..W {
+                acc[j][l] += a[l] * dd[j][ch * W + l];
+            }
+        }
+    }
+    *t += reduce_lanes(tacc);
+    for (sj, aj) in s.iter_mut().zip(&acc) {
+        *sj += reduce_lanes(*aj);
+    }
+}
+
+/// Sum of two or four lanes in register order (see [`reduce4`]).
+#[inline(always)]
+fn reduce_lanes<const W: usize>(a: [f64; W]) -> f64 {
+    if W == 4 {
+        (a[0] + a[2]) + (a[1] + a[3])
+    } else {
+        a.iter().sum()
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn em_pass_full_d<const D: usize>(
+    xt: &[f64],
+    n: usize,
+    means: &[f64],
+    prec: &[f64],
+    cst: &[f64],
+    lse: &mut [f64],
+    logp: &mut [f64],
+    stats: &mut [f64],
+) -> bool {
+    const B: usize = EM_BLOCK;
+    let k = cst.len();
+    let sl = stats_len(D);
+    if k == 0
+        || xt.len() < D * n
+        || means.len() < k * D
+        || prec.len() < k * D * D
+        || lse.len() < n
+        || logp.len() < k * B
+        || stats.len() < k * sl
+    {
+        return false;
+    }
+    let logp = &mut logp[..k * B];
+    let stats = &mut stats[..k * sl];
+    stats.fill(0.0);
+    // Block buffers, reused (the tail block is zero-padded; its padding gets weight 0).
+    let mut xb = [[0.0f64; B]; D];
+    let mut dd = [[0.0f64; B]; D];
+    let mut r = [0.0f64; B];
+    let mut start = 0;
+    while start < n {
+        let len = B.min(n - start);
+        for i in 0..D {
+            xb[i][..len].copy_from_slice(&xt[i * n + start..i * n + start + len]);
+            xb[i][len..].fill(0.0);
+        }
+        // Log-probabilities of the block, component by component (vectorised over samples).
+        for (c, out) in logp.chunks_exact_mut(B).enumerate() {
+            let mu: [f64; D] = std::array::from_fn(|i| means[c * D + i]);
+            let uu: [[f64; D]; D] =
+                std::array::from_fn(|i| std::array::from_fn(|j| prec[c * D * D + i * D + j]));
+            let cc = cst[c];
+            for s in 0..B {
+                let mut y = [0.0f64; D];
+                for i in 0..D {
+                    let di = xb[i][s] - mu[i];
+                    for j in i..D {
+                        y[j] += di * uu[i][j];
+                    }
+                }
+                let mut q = 0.0;
+                for v in y {
+                    q += v * v;
+                }
+                out[s] = cc - 0.5 * q;
+            }
+        }
+        // Log-sum-exp over components, per sample, shifted by the maximum.
+        let mut mx = [f64::NEG_INFINITY; B];
+        for out in logp.chunks_exact(B) {
+            for s in 0..B {
+                mx[s] = if out[s] > mx[s] { out[s] } else { mx[s] };
+            }
+        }
+        let mut sm = [0.0f64; B];
+        for out in logp.chunks_exact_mut(B) {
+            for s in 0..B {
+                let e = crate::linalg::exp_nonpos(out[s] - mx[s]);
+                out[s] = e;
+                sm[s] += e;
+            }
+        }
+        let mut inv = [0.0f64; B];
+        for s in 0..len {
+            lse[start + s] = mx[s] + sm[s].ln();
+            inv[s] = 1.0 / sm[s];
+        }
+        // Responsibilities and the statistics about each component's E-step mean.
+        for (c, (e, st)) in logp
+            .chunks_exact(B)
+            .zip(stats.chunks_exact_mut(sl))
+            .enumerate()
+        {
+            for s in 0..B {
+                r[s] = e[s] * inv[s];
+            }
+            let mut racc = [0.0f64; L];
+            for ch in r.chunks_exact(L) {
+                for l in 0..L {
+                    racc[l] += ch[l];
+                }
+            }
+            let rsum = reduce4(racc);
+            // Responsibilities are >= 0, so a zero sum means every one in the block is exactly
+            // 0 (the component is more than ~37 sigma away): its statistics would only add
+            // exact zeros, so skipping them changes no bit of the result.
+            if rsum == 0.0 {
+                continue;
+            }
+            for i in 0..D {
+                let m = means[c * D + i];
+                for s in 0..B {
+                    dd[i][s] = xb[i][s] - m;
+                }
+            }
+            st[0] += rsum;
+            // Row by row of the lower triangle, each row its own instance so that its inner
+            // loop has a constant length and its accumulators stay in registers.
+            macro_rules! rows {
+                ($($i:literal)*) => { $( if $i < D { scatter_row::<D, $i>(&r, &dd, st); } )* };
+            }
+            rows!(0 1 2 3 4 5 6 7);
+        }
+        start += len;
+    }
+    true
+}
