@@ -941,12 +941,7 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
             let r = rng.random::<f64>() * pot;
             let cand = cum.partition_point(|&v| v < r).min(n - 1);
             let ctr: Vec<f64> = (0..d).map(|i| row(cand, i)).collect();
-            let mut p = 0.0;
-            for s in 0..n {
-                let v = sqdist(s, &ctr).min(closest[s]);
-                cand_dist[s] = v;
-                p += v;
-            }
+            let p = kernels::min_dist(d, xt, n, &ctr, &closest, &mut cand_dist);
             if best.is_none_or(|(bp, _)| p < bp) {
                 best = Some((p, cand));
                 best_dist.copy_from_slice(&cand_dist);

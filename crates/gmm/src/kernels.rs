@@ -71,19 +71,31 @@ fn log_prob_full_d<const D: usize>(
     let mu: [f64; D] = std::array::from_fn(|i| mean[i]);
     let uu: [[f64; D]; D] = std::array::from_fn(|i| std::array::from_fn(|j| u[i * D + j]));
     for (s, o) in out.iter_mut().enumerate() {
-        let mut y = [0.0f64; D];
-        for i in 0..D {
-            let di = cols[i][s] - mu[i];
-            for j in i..D {
-                y[j] += di * uu[i][j];
-            }
-        }
-        let mut q = 0.0;
-        for v in y {
-            q += v * v;
-        }
-        *o = c - 0.5 * q;
+        let dv: [f64; D] = std::array::from_fn(|i| cols[i][s] - mu[i]);
+        *o = c - 0.5 * quad_upper(&dv, &uu);
     }
+}
+
+/// `|U^T d|^2` for an upper-triangular `U` of fixed size `D >= 1`, as
+/// `y_j = sum_{i <= j} d_i U_ij`, `sum_j y_j^2`. The sums start from their first term rather
+/// than from `0.0 + ...` (an addition the compiler must keep, for the sign of zero): the same
+/// value with `D` fewer additions.
+#[inline(always)]
+pub(crate) fn quad_upper<const D: usize>(dv: &[f64; D], uu: &[[f64; D]; D]) -> f64 {
+    if D == 0 {
+        return 0.0;
+    }
+    let mut y: [f64; D] = std::array::from_fn(|j| dv[0] * uu[0][j]);
+    for i in 1..D {
+        for j in i..D {
+            y[j] += dv[i] * uu[i][j];
+        }
+    }
+    let mut q = y[0] * y[0];
+    for j in 1..D {
+        q += y[j] * y[j];
+    }
+    q
 }
 
 /// As [`log_prob_full`] for a diagonal precision factor `p` (length `d`).
@@ -155,10 +167,10 @@ fn assign_d<const D: usize>(
     let (labels, best) = (&mut labels[..n], &mut best[..n]);
     best.iter_mut().for_each(|b| *b = f64::INFINITY);
     labels.iter_mut().for_each(|l| *l = 0);
-    for c in 0..k {
-        let ctr = &centers[c * d..(c + 1) * d];
-        let cl = c as u32;
-        if D == 0 {
+    if D == 0 {
+        for c in 0..k {
+            let ctr = &centers[c * d..(c + 1) * d];
+            let cl = c as u32;
             for s in 0..n {
                 let mut dist = 0.0;
                 for i in 0..d {
@@ -170,22 +182,85 @@ fn assign_d<const D: usize>(
                     labels[s] = cl;
                 }
             }
-        } else {
-            let cols: [&[f64]; D] = std::array::from_fn(|i| &xt[i * n..(i + 1) * n]);
-            let cc: [f64; D] = std::array::from_fn(|i| ctr[i]);
-            for s in 0..n {
+        }
+        return crate::linalg::sum(best);
+    }
+    // Blocks of samples, all centres per block: the block's best distances and labels stay in
+    // L1 instead of streaming through memory once per centre.
+    const B: usize = 256;
+    let mut start = 0;
+    while start < n {
+        let len = B.min(n - start);
+        let cols: [&[f64]; D] = std::array::from_fn(|i| &xt[i * n + start..i * n + start + len]);
+        let (lb, bb) = (
+            &mut labels[start..start + len],
+            &mut best[start..start + len],
+        );
+        for c in 0..k {
+            let cc: [f64; D] = std::array::from_fn(|i| centers[c * D + i]);
+            let cl = c as u32;
+            for s in 0..len {
                 let mut dist = 0.0;
                 for i in 0..D {
                     let t = cols[i][s] - cc[i];
                     dist += t * t;
                 }
-                let better = dist < best[s];
-                best[s] = if better { dist } else { best[s] };
-                labels[s] = if better { cl } else { labels[s] };
+                let better = dist < bb[s];
+                bb[s] = if better { dist } else { bb[s] };
+                lb[s] = if better { cl } else { lb[s] };
             }
         }
+        start += len;
     }
     crate::linalg::sum(best)
+}
+
+/// k-means++ candidate potential: `out[s] = min(|x_s - ctr|^2, closest[s])`, returns the sum.
+pub(crate) fn min_dist(
+    d: usize,
+    xt: &[f64],
+    n: usize,
+    ctr: &[f64],
+    closest: &[f64],
+    out: &mut [f64],
+) -> f64 {
+    dispatch_dim!(d, min_dist_d(xt, n, ctr, closest, out))
+}
+
+fn min_dist_d<const D: usize>(
+    d: usize,
+    xt: &[f64],
+    n: usize,
+    ctr: &[f64],
+    closest: &[f64],
+    out: &mut [f64],
+) -> f64 {
+    if xt.len() < d * n || ctr.len() < d || closest.len() < n || out.len() < n {
+        return f64::NAN;
+    }
+    let (closest, out) = (&closest[..n], &mut out[..n]);
+    if D == 0 {
+        for s in 0..n {
+            let mut dist = 0.0;
+            for i in 0..d {
+                let t = xt[i * n + s] - ctr[i];
+                dist += t * t;
+            }
+            out[s] = if dist < closest[s] { dist } else { closest[s] };
+        }
+    } else {
+        let cols: [&[f64]; D] = std::array::from_fn(|i| &xt[i * n..(i + 1) * n]);
+        let cc: [f64; D] = std::array::from_fn(|i| ctr[i]);
+        for s in 0..n {
+            let mut dist = 0.0;
+            for i in 0..D {
+                let t = cols[i][s] - cc[i];
+                dist += t * t;
+            }
+            out[s] = if dist < closest[s] { dist } else { closest[s] };
+        }
+    }
+    crate::linalg::sum(out)
 }
 
 /// Samples per block of the fused EM pass: the block's columns, its `k` log-probabilities and
@@ -351,18 +426,8 @@ fn em_pass_full_d<const D: usize>(
                 std::array::from_fn(|i| std::array::from_fn(|j| prec[c * D * D + i * D + j]));
             let cc = cst[c];
             for s in 0..B {
-                let mut y = [0.0f64; D];
-                for i in 0..D {
-                    let di = xb[i][s] - mu[i];
-                    for j in i..D {
-                        y[j] += di * uu[i][j];
-                    }
-                }
-                let mut q = 0.0;
-                for v in y {
-                    q += v * v;
-                }
-                out[s] = cc - 0.5 * q;
+                let dv: [f64; D] = std::array::from_fn(|i| xb[i][s] - mu[i]);
+                out[s] = cc - 0.5 * quad_upper(&dv, &uu);
             }
         }
         // Log-sum-exp over components, per sample, shifted by the maximum.
