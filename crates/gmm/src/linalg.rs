@@ -45,7 +45,7 @@ pub(crate) fn exp_nonpos(x: f64) -> f64 {
 /// range reduction and degree-12 polynomial, evaluated by Estrin's scheme (about half the
 /// dependent steps of Horner's, which is what a few exponentials per sample wait on), so the
 /// result may differ from [`exp_nonpos`] in the last bit.
-#[inline]
+#[inline(always)]
 pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
@@ -67,7 +67,9 @@ pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
         1.0 / 39_916_800.0,
         1.0 / 479_001_600.0,
     ];
-    std::array::from_fn(|l| {
+    // A plain loop over the lanes: `array::from_fn` with this body is not always inlined.
+    let mut out = [0.0f64; 4];
+    for l in 0..4 {
         // Compare-and-select rather than `clamp` (whose NaN rule blocks vectorisation); a NaN
         // fails both tests and passes through, as with `clamp`.
         let v = if x[l] < -708.0 { -708.0 } else { x[l] };
@@ -92,8 +94,9 @@ pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
         let ki = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
         let scale = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
         // Below -708 the result underflows to 0; a NaN stays NaN.
-        if x[l] < -708.0 { 0.0 } else { p * scale }
-    })
+        out[l] = if x[l] < -708.0 { 0.0 } else { p * scale };
+    }
+    out
 }
 
 /// Sum with four accumulators (vectorises; order fixed, so results are deterministic).

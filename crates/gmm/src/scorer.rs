@@ -12,7 +12,9 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// (`Sigma^-1 = U U^T`, standardisation folded in) and the log-normaliser
 /// `ln w - D/2 ln 2 pi + ln det U`, plus a scratch buffer. Full covariances of dimension up to
 /// 8 are scored four components per pass from a structure-of-arrays copy (SIMD lanes), and the
-/// exponentials of the log-sum-exp four at a time; other shapes run scalar code.
+/// exponentials of the log-sum-exp four at a time; with at most four components the whole
+/// evaluation stays in registers (no scratch). Other shapes run scalar code. Input is checked
+/// for NaN/infinity only when the result is not finite (bad values always propagate there).
 /// `Clone + Send + Sync`; clone one per thread.
 ///
 /// Contract for bad input (never a panic, never an allocation):
@@ -25,8 +27,10 @@ pub struct Scorer {
     dim: usize,
     k: usize,
     diagonal: bool,
+    /// Diagonal, or full with `d > MAX_FIXED`: per-component means (`k x d`), factors
+    /// (full: `k x d x d`; diagonal: `k x d`) and log-normalisers. Empty on the block path,
+    /// which keeps its own structure-of-arrays copy.
     means: Vec<f64>,
-    /// Full: `k x d x d`; diagonal: `k x d`.
     factors: Vec<f64>,
     log_norm: Vec<f64>,
     /// Full covariance with `d <= MAX_FIXED`: the same numbers in blocks of [`LANES`]
@@ -90,7 +94,10 @@ impl Scorer {
             log_norm.push(model.weights()[c].ln() - 0.5 * d as f64 * LN_2PI + log_det);
         }
         let blocks = if !diagonal && (1..=MAX_FIXED).contains(&d) {
-            pack_blocks(d, k, &means, &factors, &log_norm)
+            let b = pack_blocks(d, k, &means, &factors, &log_norm);
+            // The block path needs nothing else.
+            (means, factors, log_norm) = (Vec::new(), Vec::new(), Vec::new());
+            b
         } else {
             Vec::new()
         };
@@ -119,12 +126,23 @@ impl Scorer {
     /// `ln p(x)` for one raw sample. See the type docs for bad input.
     #[inline]
     pub fn log_likelihood(&mut self, x: &[f64]) -> f64 {
-        if x.len() != self.dim || !x.iter().all(|v| v.is_finite()) {
+        if x.len() != self.dim {
             return f64::NAN;
         }
-        let x = &x[..self.dim];
-        self.component_log_probs(x);
-        lse_in_place(&mut self.scratch, self.k, false)
+        let ll = if self.k <= LANES && !self.blocks.is_empty() {
+            // One block: everything stays in registers.
+            let o = dispatch_dim!(self.dim, block_lanes(x, &self.blocks));
+            lse_lanes(o).0
+        } else {
+            self.component_log_probs(x);
+            lse_in_place(&mut self.scratch, self.k, false)
+        };
+        // NaN and infinite input propagate to a non-finite result (every component's quadratic
+        // form sees every coordinate), so only then is the input itself looked at.
+        if !ll.is_finite() && !all_finite(x) {
+            return f64::NAN;
+        }
+        ll
     }
 
     /// Writes the posterior of each component into `out` (length `K`) and returns `ln p(x)`.
@@ -134,20 +152,28 @@ impl Scorer {
         if x.len() != self.dim || out.len() != self.k {
             return f64::NAN;
         }
-        if !x.iter().all(|v| v.is_finite()) {
+        let ll = if self.k <= LANES && !self.blocks.is_empty() {
+            let o = dispatch_dim!(self.dim, block_lanes(x, &self.blocks));
+            let (ll, r) = lse_lanes(o);
+            out.copy_from_slice(&r[..self.k]);
+            ll
+        } else {
+            self.component_log_probs(x);
+            let ll = lse_in_place(&mut self.scratch, self.k, true);
+            out.copy_from_slice(&self.scratch[..self.k]);
+            ll
+        };
+        if !ll.is_finite() && !all_finite(x) {
             out.iter_mut().for_each(|o| *o = f64::NAN);
             return f64::NAN;
         }
-        self.component_log_probs(x);
-        let ll = lse_in_place(&mut self.scratch, self.k, true);
-        out.copy_from_slice(&self.scratch[..self.k]);
         ll
     }
 
     /// Per-component `ln w_k + ln N(x; mu_k, Sigma_k)` into `out` (length `K`); returns false
     /// (and writes nothing) on a length mismatch or non-finite input.
     pub fn component_log_likelihoods(&mut self, x: &[f64], out: &mut [f64]) -> bool {
-        if x.len() != self.dim || out.len() != self.k || !x.iter().all(|v| v.is_finite()) {
+        if x.len() != self.dim || out.len() != self.k || !all_finite(x) {
             return false;
         }
         self.component_log_probs(x);
@@ -171,61 +197,96 @@ impl Scorer {
         } else if !self.blocks.is_empty() {
             dispatch_dim!(d, full_probs_blocks(x, &self.blocks, &mut self.scratch));
         } else {
-            dispatch_dim!(
+            full_probs(
                 d,
-                full_probs(
-                    k,
-                    x,
-                    &self.means,
-                    &self.factors,
-                    &self.log_norm,
-                    &mut self.scratch
-                )
+                k,
+                x,
+                &self.means,
+                &self.factors,
+                &self.log_norm,
+                &mut self.scratch,
             );
         }
     }
 }
 
-/// [`LANES`] components at a time from the SoA blocks: the lane loops are straight-line code
-/// over `[f64; LANES]`, which the compiler turns into SIMD arithmetic.
+fn all_finite(x: &[f64]) -> bool {
+    x.iter().all(|v| v.is_finite())
+}
+
+/// `ln w + ln N(x)` of the [`LANES`] components of one SoA block: straight-line code over
+/// `[f64; LANES]`, which the compiler turns into SIMD arithmetic.
+#[inline(always)]
+fn block_lanes<const D: usize>(d: usize, x: &[f64], blk: &[f64]) -> [f64; LANES] {
+    let len = block_len(D);
+    if D == 0 || d != D || x.len() < D || blk.len() < len {
+        return [f64::NAN; LANES];
+    }
+    let blk = &blk[..len];
+    let tri = D * (D + 1) / 2;
+    let at = |t: usize, l: usize| blk[t * LANES + l];
+    let mut diff = [[0.0f64; LANES]; D];
+    for i in 0..D {
+        for l in 0..LANES {
+            diff[i][l] = x[i] - at(i, l);
+        }
+    }
+    let mut q = [0.0f64; LANES];
+    for j in 0..D {
+        let mut y = [0.0f64; LANES];
+        for i in 0..=j {
+            let t = D + j * (j + 1) / 2 + i;
+            for l in 0..LANES {
+                y[l] += diff[i][l] * at(t, l);
+            }
+        }
+        for l in 0..LANES {
+            q[l] += y[l] * y[l];
+        }
+    }
+    let mut out = [0.0f64; LANES];
+    for l in 0..LANES {
+        out[l] = at(D + tri, l) - 0.5 * q[l];
+    }
+    out
+}
+
+/// [`block_lanes`] for every block into `out`.
 #[inline]
 fn full_probs_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
     if D == 0 || d != D || x.len() < D {
         return;
     }
-    let len = block_len(D);
-    let tri = D * (D + 1) / 2;
-    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
-    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
-        let blk = &blk[..len];
-        let at = |t: usize, l: usize| blk[t * LANES + l];
-        let mut diff = [[0.0f64; LANES]; D];
-        for i in 0..D {
-            for l in 0..LANES {
-                diff[i][l] = xs[i] - at(i, l);
-            }
-        }
-        let mut q = [0.0f64; LANES];
-        for j in 0..D {
-            let mut y = [0.0f64; LANES];
-            for i in 0..=j {
-                let t = D + j * (j + 1) / 2 + i;
-                for l in 0..LANES {
-                    y[l] += diff[i][l] * at(t, l);
-                }
-            }
-            for l in 0..LANES {
-                q[l] += y[l] * y[l];
-            }
-        }
-        for l in 0..LANES {
-            out[l] = at(D + tri, l) - 0.5 * q[l];
-        }
+    for (blk, out) in blocks
+        .chunks_exact(block_len(D))
+        .zip(out.chunks_exact_mut(LANES))
+    {
+        out.copy_from_slice(&block_lanes::<D>(D, x, blk));
     }
 }
 
+/// Log-sum-exp of one block's lanes (padding lanes are `-inf`) and the posteriors
+/// `exp(v - lse)`. As [`lse_in_place`]: when the maximum is `-inf` or NaN, it is returned with
+/// the lanes unchanged.
+#[inline(always)]
+fn lse_lanes(v: [f64; LANES]) -> (f64, [f64; LANES]) {
+    let mx = |a: f64, b: f64| if a > b { a } else { b };
+    let m = mx(mx(v[0], v[1]), mx(v[2], v[3]));
+    if m == f64::NEG_INFINITY || m.is_nan() {
+        return (m, v);
+    }
+    let mut e = exp_nonpos_lanes([v[0] - m, v[1] - m, v[2] - m, v[3] - m]);
+    let s = (e[0] + e[1]) + (e[2] + e[3]);
+    let inv = 1.0 / s;
+    for x in &mut e {
+        *x *= inv;
+    }
+    (m + s.ln(), e)
+}
+
+/// Full covariance with a dimension known only at run time (`d > MAX_FIXED`).
 #[inline]
-fn full_probs<const D: usize>(
+fn full_probs(
     d: usize,
     k: usize,
     x: &[f64],
@@ -237,42 +298,21 @@ fn full_probs<const D: usize>(
     if x.len() < d || means.len() < k * d || factors.len() < k * d * d || out.len() < k {
         return;
     }
-    if D == 0 {
-        for c in 0..k {
-            let mu = &means[c * d..(c + 1) * d];
-            let u = &factors[c * d * d..(c + 1) * d * d];
-            let mut q = 0.0;
-            // y_j = sum_{i <= j} (x_i - mu_i) U_ij, accumulated column by column (no scratch).
-            for j in 0..d {
-                let mut y = 0.0;
-                for i in 0..=j {
-                    y += (x[i] - mu[i]) * u[i * d + j];
-                }
-                q += y * y;
-            }
-            out[c] = log_norm[c] - 0.5 * q;
-        }
-        return;
-    }
-    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
     for c in 0..k {
-        let mu = &means[c * D..(c + 1) * D];
-        let u = &factors[c * D * D..(c + 1) * D * D];
-        let diff: [f64; D] = std::array::from_fn(|i| xs[i] - mu[i]);
-        let mut y = [0.0f64; D];
-        for i in 0..D {
-            for j in i..D {
-                y[j] += diff[i] * u[i * D + j];
-            }
-        }
+        let mu = &means[c * d..(c + 1) * d];
+        let u = &factors[c * d * d..(c + 1) * d * d];
         let mut q = 0.0;
-        for v in y {
-            q += v * v;
+        // y_j = sum_{i <= j} (x_i - mu_i) U_ij, accumulated column by column (no scratch).
+        for j in 0..d {
+            let mut y = 0.0;
+            for i in 0..=j {
+                y += (x[i] - mu[i]) * u[i * d + j];
+            }
+            q += y * y;
         }
         out[c] = log_norm[c] - 0.5 * q;
     }
 }
-
 #[inline]
 fn diag_probs(
     d: usize,

@@ -422,3 +422,49 @@ fn scorer_fast_paths_agree_with_score_samples_for_every_k_remainder() {
         }
     }
 }
+
+/// The bad-input contract on every scorer path (one block, several blocks, diagonal, and the
+/// run-time dimension path): the non-finite check now runs only when the result is not
+/// finite, so each path must still turn NaN and infinite input into NaN.
+#[test]
+fn scorer_bad_input_contract_on_every_path() {
+    for (d, k, cov) in [
+        (6usize, 3usize, CovarianceType::Full),
+        (6, 7, CovarianceType::Full),
+        (6, 3, CovarianceType::Diag),
+        (9, 2, CovarianceType::Full),
+    ] {
+        let data: Vec<f64> = (0..400 * d)
+            .map(|i| {
+                let (s, j) = ((i / d) as f64, (i % d) as f64);
+                ((s * 12.9898 + j * 78.233).sin() * 43_758.545_3).fract() + ((i / d) % 3) as f64
+            })
+            .collect();
+        let g = GmmParams::new(k)
+            .covariance_type(cov)
+            .max_iter(5)
+            .fit(&data, d)
+            .unwrap()
+            .model;
+        let mut sc = g.scorer();
+        let mut resp = vec![0.0; k];
+        let good = &data[..d];
+        assert!(sc.log_likelihood(good).is_finite());
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for pos in [0, d - 1] {
+                let mut x = good.to_vec();
+                x[pos] = bad;
+                let ctx = format!("d={d} k={k} {cov:?} x[{pos}]={bad}");
+                assert!(sc.log_likelihood(&x).is_nan(), "{ctx}");
+                resp.fill(7.0);
+                assert!(sc.responsibilities(&x, &mut resp).is_nan(), "{ctx}");
+                assert!(resp.iter().all(|r| r.is_nan()), "{ctx}");
+            }
+        }
+        assert!(sc.log_likelihood(&good[..d - 1]).is_nan());
+        // A good sample after bad ones scores as before (no state leaks through the scratch).
+        let ll = sc.log_likelihood(good);
+        assert_eq!(sc.responsibilities(good, &mut resp), ll);
+        assert!((resp.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+}
