@@ -975,24 +975,38 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
                 sums[l * d + i] += row(s, i);
             }
         }
+        // Empty clusters move to the samples farthest from their centres, and each such sample
+        // leaves its old cluster's sums (scikit-learn's `_relocate_empty_clusters_dense`).
         let mut taken: Vec<usize> = Vec::new();
+        for c in 0..k {
+            if counts[c] != 0 {
+                continue;
+            }
+            let far = (0..n)
+                .filter(|s| !taken.contains(s))
+                .max_by(|&a, &b| bestd[a].total_cmp(&bestd[b]).then(b.cmp(&a)))
+                .unwrap_or(0);
+            taken.push(far);
+            let from = labels[far] as usize;
+            if counts[from] > 1 {
+                counts[from] -= 1;
+                for i in 0..d {
+                    sums[from * d + i] -= row(far, i);
+                }
+            }
+            counts[c] = 1;
+            for i in 0..d {
+                sums[c * d + i] = row(far, i);
+            }
+        }
         let mut shift = 0.0;
         for c in 0..k {
-            let newc: Vec<f64> = if counts[c] == 0 {
-                // Relocate an empty cluster to the sample farthest from its centre.
-                let far = (0..n)
-                    .filter(|s| !taken.contains(s))
-                    .max_by(|&a, &b| bestd[a].total_cmp(&bestd[b]).then(b.cmp(&a)))
-                    .unwrap_or(0);
-                taken.push(far);
-                (0..d).map(|i| row(far, i)).collect()
-            } else {
-                (0..d).map(|i| sums[c * d + i] / counts[c] as f64).collect()
-            };
+            let cnt = counts[c].max(1) as f64;
             for i in 0..d {
-                let t = newc[i] - centers[c * d + i];
+                let v = sums[c * d + i] / cnt;
+                let t = v - centers[c * d + i];
                 shift += t * t;
-                centers[c * d + i] = newc[i];
+                centers[c * d + i] = v;
             }
         }
         old.copy_from_slice(&labels);
