@@ -192,23 +192,28 @@ fn assign_d<const D: usize>(
     while start < n {
         let len = B.min(n - start);
         let cols: [&[f64]; D] = std::array::from_fn(|i| &xt[i * n + start..i * n + start + len]);
-        let (lb, bb) = (
-            &mut labels[start..start + len],
-            &mut best[start..start + len],
-        );
+        let bb = &mut best[start..start + len];
+        // Labels as f64 while selecting, so the label select uses the distance comparison's
+        // mask as is (a u32 select would need the mask narrowed every time).
+        let mut lf = [0.0f64; B];
+        let lf = &mut lf[..len];
         for c in 0..k {
             let cc: [f64; D] = std::array::from_fn(|i| centers[c * D + i]);
-            let cl = c as u32;
+            let cl = c as f64;
             for s in 0..len {
-                let mut dist = 0.0;
-                for i in 0..D {
+                let t0 = cols[0][s] - cc[0];
+                let mut dist = t0 * t0;
+                for i in 1..D {
                     let t = cols[i][s] - cc[i];
                     dist += t * t;
                 }
                 let better = dist < bb[s];
                 bb[s] = if better { dist } else { bb[s] };
-                lb[s] = if better { cl } else { lb[s] };
+                lf[s] = if better { cl } else { lf[s] };
             }
+        }
+        for (l, f) in labels[start..start + len].iter_mut().zip(lf.iter()) {
+            *l = *f as u32;
         }
         start += len;
     }
