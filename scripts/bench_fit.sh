@@ -83,6 +83,9 @@ for e in ours["sweep"]:
     print(f" {m:2d}  " + " ".join(f"{d:+8.4f}" for d in diffs))
 print(f"total EM iterations: ours {it_o}, sklearn {it_s}")
 print(f"worst per-phase difference: {worst[0]:+.4f} nat/sample at M = {worst[1][0]}, phase {worst[1][1]}")
+all_d = [pe["mean_log_likelihood"] - sk[(e["m"], pe["phase"])][0] for e in ours["sweep"] for pe in e["phases"]]
+print(f"median per-phase difference: {float(np.median(all_d)):+.4f} nat/sample; "
+      f"{sum(d >= -0.01 for d in all_d)} of {len(all_d)} fits within 0.01 (or better)")
 # Identical in parallel and single-threaded runs (determinism).
 same = all(a["mean_log_likelihood"] == b["mean_log_likelihood"]
            for x, y in zip(ours["sweep"], ours_n["sweep"]) for a, b in zip(x["phases"], y["phases"]))
