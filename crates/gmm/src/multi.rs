@@ -12,16 +12,12 @@ use crate::GmmError;
 use crate::kernels::MAX_FIXED;
 use crate::linalg::exp_nonpos_lanes;
 use crate::model::Gmm;
-use crate::scorer::Scorer;
-
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
-/// Components per pass.
-const LANES: usize = 4;
+use crate::scorer::{LANES, LN_2PI, Scorer, block_lanes, block_len};
 
 #[derive(Clone, Debug)]
 enum Layout {
     /// Per block: means (`d x LANES`), the packed upper triangle of `U` column by column
-    /// (`d(d+1)/2 x LANES`), log-normalisers (`LANES`).
+    /// (`d(d+1)/2 x LANES`), log-normalisers (`LANES`): the layout of [`Scorer`]'s blocks.
     Full(Vec<f64>),
     /// Per block: means (`d x LANES`), diagonal precision factors (`d x LANES`),
     /// log-normalisers (`LANES`).
@@ -262,39 +258,18 @@ fn pack(d: usize, diag: bool, comps: &[(&Gmm, usize)]) -> Vec<f64> {
     out
 }
 
-/// Component log-probabilities of full-covariance blocks, [`LANES`] per pass.
+/// Component log-probabilities of full-covariance blocks (the scorer's layout and kernel),
+/// [`LANES`] per pass.
 #[inline]
 fn full_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
     if D == 0 || d != D || x.len() < D {
         return;
     }
-    let tri = D * (D + 1) / 2;
-    let len = (D + tri + 1) * LANES;
-    let xs: [f64; D] = std::array::from_fn(|i| x[i]);
-    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
-        let at = |t: usize, l: usize| blk[t * LANES + l];
-        let mut diff = [[0.0f64; LANES]; D];
-        for i in 0..D {
-            for l in 0..LANES {
-                diff[i][l] = xs[i] - at(i, l);
-            }
-        }
-        let mut q = [0.0f64; LANES];
-        for j in 0..D {
-            let mut y = [0.0f64; LANES];
-            for i in 0..=j {
-                let t = D + j * (j + 1) / 2 + i;
-                for l in 0..LANES {
-                    y[l] += diff[i][l] * at(t, l);
-                }
-            }
-            for l in 0..LANES {
-                q[l] += y[l] * y[l];
-            }
-        }
-        for l in 0..LANES {
-            out[l] = at(D + tri, l) - 0.5 * q[l];
-        }
+    for (blk, out) in blocks
+        .chunks_exact(block_len(D))
+        .zip(out.chunks_exact_mut(LANES))
+    {
+        out.copy_from_slice(&block_lanes::<D>(d, x, blk));
     }
 }
 

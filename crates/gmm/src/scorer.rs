@@ -4,7 +4,7 @@ use crate::kernels::{MAX_FIXED, dispatch_dim};
 use crate::linalg::exp_nonpos_lanes;
 use crate::model::Gmm;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// Scores raw samples against a fitted mixture without allocating.
 ///
@@ -42,11 +42,11 @@ pub struct Scorer {
 }
 
 /// Components scored together (two SSE2 or one AVX register of `f64`).
-const LANES: usize = 4;
+pub(crate) const LANES: usize = 4;
 
 /// Length of one block of [`LANES`] components in dimension `d`: means (`d x LANES`), the
 /// packed upper triangle of `U` column by column (`d(d+1)/2 x LANES`), log-normalisers.
-const fn block_len(d: usize) -> usize {
+pub(crate) const fn block_len(d: usize) -> usize {
     (d + d * (d + 1) / 2 + 1) * LANES
 }
 
@@ -217,7 +217,7 @@ fn all_finite(x: &[f64]) -> bool {
 /// `ln w + ln N(x)` of the [`LANES`] components of one SoA block: straight-line code over
 /// `[f64; LANES]`, which the compiler turns into SIMD arithmetic.
 #[inline(always)]
-fn block_lanes<const D: usize>(d: usize, x: &[f64], blk: &[f64]) -> [f64; LANES] {
+pub(crate) fn block_lanes<const D: usize>(d: usize, x: &[f64], blk: &[f64]) -> [f64; LANES] {
     let len = block_len(D);
     if D == 0 || d != D || x.len() < D || blk.len() < len {
         return [f64::NAN; LANES];
