@@ -1,6 +1,8 @@
 //! Expectation maximisation, step for step as scikit-learn's `GaussianMixture`
 //! (`_e_step`, `_m_step`, `_compute_precision_cholesky`, lower bound = mean log-likelihood),
-//! on column-major data so the per-sample loops vectorise.
+//! on column-major data so the per-sample loops vectorise. Full covariances with `d <= 8` run
+//! each iteration as one fused blocked pass ([`fused_iteration`]): the same E-step and M-step,
+//! formed from sufficient statistics about the E-step means.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
