@@ -452,10 +452,10 @@ impl ForwardFilter {
             let dst = &mut self.next[a..b];
             let len = src.len();
             // `carry` already carries the previous phase's keep factor (its row of `A`).
-            dst[0] = k_stay * src[0] + carry + inflow[j];
-            // Plain zipped slices, so the loop vectorises.
+            dst[0] = flush(k_stay * src[0] + carry + inflow[j]);
+            // Plain zipped slices and a compare-and-select, so the loop vectorises.
             for ((d, &here), &before) in dst[1..].iter_mut().zip(&src[1..]).zip(&src[..len - 1]) {
-                *d = k_stay * here + k_go * before;
+                *d = flush(k_stay * here + k_go * before);
             }
             let leaving = src[len - 1] * self.scale[j] * go;
             mass[j] = keep[j] * (self.belief[j] - leaving) + carry + inflow[j];
@@ -565,6 +565,17 @@ impl ForwardFilter {
             }
         }
     }
+}
+
+/// Predicted stage probabilities below this are set to 0. Without it, the stages of phases the
+/// belief has left (which a forward leak never refills) decay into subnormal numbers, and
+/// arithmetic on those is ~100× slower on x86: a 744-stage filter went from 0.4 to 10 µs per
+/// sample. A probability of 1e-280 can never matter to a decision.
+const FLUSH: f64 = 1e-280;
+
+#[inline(always)]
+fn flush(v: f64) -> f64 {
+    if v < FLUSH { 0.0 } else { v }
 }
 
 /// The stage-level transition matrix `A` (dense, `S × S`; offline use and tests) and, per
@@ -802,6 +813,29 @@ mod tests {
                 LeakMode::Any => assert!(out[0] > 0.99, "{out:?}"),
             }
         }
+    }
+
+    #[test]
+    fn left_phases_decay_to_zero_not_into_subnormals() {
+        let mut p = FilterParams::default_for(3, 100.0);
+        p.stages = vec![4, 4, 1];
+        p.leak = 1e-9;
+        p.leak_mode = LeakMode::Forward;
+        p.tempering = 1.0;
+        let mut f = ForwardFilter::new(&p);
+        let mut out = [0.0; MAX_PHASES];
+        // Slow decay (e^-0.5 per sample), so without the flush the left phases would sit in
+        // the subnormal range for tens of samples.
+        for t in 0..3000 {
+            f.step(&[-0.5, -0.5, 0.0], &mut out);
+            assert!(
+                f.alpha.iter().all(|&v| v == 0.0 || v.is_normal()),
+                "t={t}: {:?}",
+                f.alpha
+            );
+        }
+        assert!(out[2] > 0.999);
+        assert!(f.alpha[..8].iter().all(|&v| v == 0.0));
     }
 
     #[test]
