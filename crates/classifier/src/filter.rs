@@ -458,7 +458,7 @@ impl ForwardFilter {
                 *d = flush(k_stay * here + k_go * before);
             }
             let leaving = src[len - 1] * self.scale[j] * go;
-            mass[j] = keep[j] * (self.belief[j] - leaving) + carry + inflow[j];
+            mass[j] = flush(keep[j] * (self.belief[j] - leaving) + carry + inflow[j]);
             carry = keep[j] * leaving;
         }
         mass
@@ -507,7 +507,8 @@ impl ForwardFilter {
         }
         let mut z = 0.0;
         for j in 0..n {
-            mass[j] *= emis[j];
+            // Flushed like the stages, so a left phase's belief never turns subnormal either.
+            mass[j] = flush(mass[j] * emis[j]);
             z += mass[j];
         }
         std::mem::swap(&mut self.alpha, &mut self.next);
@@ -832,6 +833,11 @@ mod tests {
                 f.alpha.iter().all(|&v| v == 0.0 || v.is_normal()),
                 "t={t}: {:?}",
                 f.alpha
+            );
+            assert!(
+                f.belief.iter().all(|&v| v == 0.0 || v.is_normal()),
+                "t={t}: {:?}",
+                f.belief
             );
         }
         assert!(out[2] > 0.999);
