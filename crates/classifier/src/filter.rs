@@ -328,6 +328,9 @@ pub struct ForwardFilter {
     stay: [f64; MAX_PHASES],
     leak: f64,
     leak_mode: LeakMode,
+    /// Forward leak: `ε / (N − 1 − j)`, the share of phase j's mass each later phase receives
+    /// (0 for the last phase).
+    forward_share: [f64; MAX_PHASES],
     tempering: f64,
     /// Initial belief over stages (each phase's mass in its first stage).
     initial: Vec<f64>,
@@ -376,6 +379,13 @@ impl ForwardFilter {
             stay,
             leak: p.leak,
             leak_mode: p.leak_mode,
+            forward_share: std::array::from_fn(|j| {
+                if j + 1 < n {
+                    p.leak / (n - 1 - j) as f64
+                } else {
+                    0.0
+                }
+            }),
             tempering: p.tempering,
             alpha: initial.clone(),
             scale: [1.0; MAX_PHASES],
@@ -434,9 +444,7 @@ impl ForwardFilter {
             let mut acc = 0.0;
             for j in 0..n {
                 inflow[j] = acc;
-                if j + 1 < n {
-                    acc += self.leak * self.belief[j] / (n - 1 - j) as f64;
-                }
+                acc += self.forward_share[j] * self.belief[j];
             }
         }
         let mut mass = [0.0; MAX_PHASES];
