@@ -425,6 +425,33 @@ struct Work {
     stats: Vec<f64>,
 }
 
+impl Work {
+    /// Buffers for `n` samples of dimension `d` and `k` components; `fused` adds those of the
+    /// fused full-covariance pass.
+    fn new(n: usize, d: usize, k: usize, fused: bool) -> Work {
+        let (logp, stats) = if fused {
+            (
+                vec![0.0; k * kernels::EM_BLOCK],
+                vec![0.0; k * kernels::stats_len(d)],
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
+        Work {
+            resp: vec![0.0; k * n],
+            lse: vec![0.0; n],
+            maxv: vec![0.0; n],
+            sumv: vec![0.0; n],
+            diff: vec![0.0; d * M_STEP_BLOCK],
+            rdiff: vec![0.0; d * M_STEP_BLOCK],
+            scatter: vec![0.0; d * d],
+            logp,
+            cst: vec![0.0; k],
+            stats,
+        }
+    }
+}
+
 /// Samples per M-step block: 2 x 6 x 128 x 8 B = 12 KiB of block buffers for the wrench (64,
 /// 256 and 1024 measured no faster on the bench VM).
 const M_STEP_BLOCK: usize = 128;
@@ -432,23 +459,8 @@ const M_STEP_BLOCK: usize = 128;
 /// One restart: initialise from the restart's own seed, then EM.
 pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run, GmmError> {
     let (n, d, k) = (prep.n, prep.d, prep.k);
-    let mut work = Work {
-        resp: vec![0.0; k * n],
-        lse: vec![0.0; n],
-        maxv: vec![0.0; n],
-        sumv: vec![0.0; n],
-        diff: vec![0.0; d * M_STEP_BLOCK],
-        rdiff: vec![0.0; d * M_STEP_BLOCK],
-        scatter: vec![0.0; d * d],
-        logp: Vec::new(),
-        cst: vec![0.0; k],
-        stats: Vec::new(),
-    };
     let fused = p.covariance_type == CovarianceType::Full && (1..=kernels::MAX_FIXED).contains(&d);
-    if fused {
-        work.logp = vec![0.0; k * kernels::EM_BLOCK];
-        work.stats = vec![0.0; k * kernels::stats_len(d)];
-    }
+    let mut work = Work::new(n, d, k, fused);
     let mut st = State {
         weights: vec![0.0; k],
         means: vec![0.0; k * d],
@@ -1068,18 +1080,7 @@ mod tests {
                     }
                 }
                 compute_precisions(&prep, &mut st).unwrap();
-                let mut work = Work {
-                    resp: vec![0.0; k * n],
-                    lse: vec![0.0; n],
-                    maxv: vec![0.0; n],
-                    sumv: vec![0.0; n],
-                    diff: vec![0.0; d * M_STEP_BLOCK],
-                    rdiff: vec![0.0; d * M_STEP_BLOCK],
-                    scatter: vec![0.0; d * d],
-                    logp: vec![0.0; k * kernels::EM_BLOCK],
-                    cst: vec![0.0; k],
-                    stats: vec![0.0; k * kernels::stats_len(d)],
-                };
+                let mut work = Work::new(n, d, k, true);
                 let mut two = st.clone();
                 let lb2 = e_step(&prep, &two, &mut work);
                 let lse2 = work.lse.clone();
