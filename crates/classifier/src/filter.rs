@@ -493,12 +493,15 @@ impl ForwardFilter {
         let mut mass = if self.started {
             self.predict()
         } else {
+            // The initial belief sits in each phase's first stage.
             self.next.copy_from_slice(&self.initial);
-            let mut m = [0.0; MAX_PHASES];
-            for (j, m) in m.iter_mut().enumerate().take(n) {
-                *m = self.initial[self.start[j]..self.start[j + 1]].iter().sum();
-            }
-            m
+            std::array::from_fn(|j| {
+                if j < n {
+                    self.initial[self.start[j]]
+                } else {
+                    0.0
+                }
+            })
         };
         // Tempered emissions, four exponentials per call; NaN becomes -inf (compares false),
         // so it is a zero emission like -inf, as are the unused phases.

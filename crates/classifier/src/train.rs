@@ -363,6 +363,9 @@ struct CvContext<'a> {
 
 struct Scored {
     row: CvRow,
+    /// The configuration's fold mixtures, fold-major (`folds × phases`); empty when a fit
+    /// failed. Kept so the filter search scores the selected configuration without refitting.
+    fits: Vec<Gmm>,
 }
 
 impl CvContext<'_> {
@@ -467,6 +470,7 @@ impl CvContext<'_> {
                 }
                 if error.is_some() {
                     return Scored {
+                        fits: Vec::new(),
                         row: CvRow {
                             config: configs[c],
                             stage,
@@ -482,6 +486,10 @@ impl CvContext<'_> {
                 let filter_csr: Vec<f64> = filt.iter().map(Confusion::csr).collect();
                 let best = best_index(&filter_csr);
                 Scored {
+                    fits: fits[c * nf * n..(c + 1) * nf * n]
+                        .iter()
+                        .filter_map(|(r, _)| r.as_ref().ok().cloned())
+                        .collect(),
                     row: CvRow {
                         config: configs[c],
                         stage,
@@ -496,28 +504,13 @@ impl CvContext<'_> {
             })
             .collect()
     }
-}
 
-impl CvContext<'_> {
     /// The whole filter grid (stage cap × leak mode × leak × tempering, cap-major, so cheaper
-    /// filters win ties) on the held-out scores of `config`, refitted fold by fold (the same deterministic
-    /// fits as in [`CvContext::score`]). Returns the rows in grid order.
-    fn filter_search(&self, config: &MixtureConfig) -> Result<Vec<FilterRow>, ClassifierError> {
+    /// filters win ties) on the held-out scores of one configuration's fold mixtures `fits`
+    /// (fold-major, as [`Scored::fits`]). Returns the rows in grid order.
+    fn filter_search(&self, fits: &[Gmm]) -> Vec<FilterRow> {
         let n = self.phases.len();
         let nf = self.folds.len();
-        let em = self.cfg.em();
-        let fits: Vec<Gmm> = (0..nf * n)
-            .into_par_iter()
-            .map(|j| {
-                fit_phase(
-                    &self.fold_data[j / n],
-                    j % n,
-                    config,
-                    &em,
-                    &self.phases[j % n],
-                )
-            })
-            .collect::<Result<_, _>>()?;
         let scored: Vec<(usize, &Prepared, crate::bank::Scores)> = (0..nf)
             .flat_map(|f| self.folds[f].score.iter().map(move |&r| (f, r)))
             .collect::<Vec<_>>()
@@ -541,8 +534,7 @@ impl CvContext<'_> {
                 }
             }
         }
-        Ok(grid
-            .par_iter()
+        grid.par_iter()
             .map(|&(stage_cap, leak_mode, leak, tempering)| {
                 let mut c = Confusion::new(self.phases);
                 for (f, run, scores) in &scored {
@@ -561,7 +553,7 @@ impl CvContext<'_> {
                     cv_csr_filtered: c.csr(),
                 }
             })
-            .collect())
+            .collect()
     }
 }
 
@@ -825,7 +817,7 @@ fn train_inner(
                     first: b.row.error.clone().unwrap_or_default(),
                 });
             }
-            filter_table = ctx.filter_search(&b.row.config)?;
+            filter_table = ctx.filter_search(&b.fits);
             let csrs: Vec<f64> = filter_table.iter().map(|r| r.cv_csr_filtered).collect();
             let fb = &filter_table[best_index(&csrs)];
             let _ = ctx.rate;
