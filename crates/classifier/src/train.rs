@@ -5,10 +5,12 @@
 //! success rate (CSR) under leave-one-run-out cross-validation over the training runs, or on
 //! explicit validation runs. Each fold fits its scaling, mixtures and phase durations on its own
 //! fitting runs only; test runs are not an argument here at all. For each configuration and
-//! fold the held-out log-likelihoods are computed once, and the filter grid (leak × tempering)
-//! is scored on them, so the filter parameters come from the same cross-validation. The best
-//! configuration wins (ties → smaller M, then full before diag, then smaller `reg_covar`); the
-//! whole table goes into the report. The final mixtures are then fitted on all training runs.
+//! fold the held-out log-likelihoods are computed once, and the geometric filter grid (leak ×
+//! tempering) is scored on them. The best configuration wins (ties → smaller M, then full before
+//! diag, then smaller `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage
+//! cap × leak mode × leak × tempering, duration chains from each fold's own runs) is scored on
+//! their held-out log-likelihoods, so the filter parameters come from the same cross-validation.
+//! The whole table goes into the report. The final mixtures are then fitted on all training runs.
 //!
 //! Search ([`Search`]): `Grid` scores every M = 1..=m_max × covariance × `reg_covar`.
 //! `Staged` (the default, to keep 2-core training fast) first sweeps M = 1..=m_max with full
