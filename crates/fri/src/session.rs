@@ -37,6 +37,7 @@
 //! | `1 <= back <= reorder_window` (default 100), not seen | [`Accepted::Reordered`] (late) |
 //! | anything else (a jump forward > 1 + max_gap or backward > reorder_window) | [`Accepted::Restart`] |
 //! | after [`Event::ControllerLost`], a counter among the last 64 that a gap reported missing | [`Accepted::Reordered`] (held back across the silence) |
+//! | after [`Event::ControllerLost`], `fwd == 0` (a copy of the last measurement) | [`Accepted::Duplicate`] |
 //! | after [`Event::ControllerLost`], anything else but `Next`/`Gap` | [`Accepted::Restart`] |
 //!
 //! `First`, `Next`, `Gap` and `Restart` are *fresh*: they become the last measurement, update
@@ -538,13 +539,15 @@ impl Session {
         }
         if self.lost {
             // After silence a backward or duplicate counter means the KRC started over — unless
-            // it fills one of the last 64 counters a gap reported missing: that is a datagram
-            // held back in the network across the silence (the soak saw one on a stalled
-            // machine). A restart that lands on such a hole is taken up with its next datagram.
+            // it is a copy of the last measurement, or fills one of the last 64 counters a gap
+            // reported missing: that is a datagram held back in the network (or a sender
+            // stalled between two copies) across the silence; the soak saw both on a loaded
+            // machine. A restart that lands on the last counter continues with `Next`; one
+            // that lands on a hole is taken up with its next datagram.
             let hole = (1..64).contains(&back)
                 && back <= self.cfg.reorder_window
                 && self.holes & (1u64 << back) != 0;
-            if !hole {
+            if fwd != 0 && !hole {
                 return Accepted::Restart { previous: last };
             }
         }

@@ -576,3 +576,34 @@ fn after_silence_a_datagram_filling_a_gap_is_late_not_a_restart() {
         Accepted::Restart { previous: 52 }
     );
 }
+
+#[test]
+fn after_silence_a_copy_of_the_last_measurement_is_a_duplicate_not_a_restart() {
+    // The KRC's sender stalled between the two copies of a duplicated datagram for longer than
+    // the watchdog (a clean-clone CI run saw this in the fault soak).
+    let mut s = Session::new(SessionConfig::default());
+    let _ = s.on_measurement(Duration::ZERO, &msr(50));
+    let mut buf = [0u8; CMD_LEN];
+    assert!(s.poll_transmit(Duration::ZERO, &mut buf).is_some());
+    s.on_timeout(Duration::from_secs(1));
+    assert!(s.is_lost());
+    assert_eq!(
+        s.on_measurement(Duration::from_secs(2), &msr(50)),
+        Accepted::Duplicate
+    );
+    assert_eq!(s.counters().restarts, 0);
+    assert_eq!(s.counters().duplicates, 1);
+    // Stale: not answered again, and the controller is still lost until a fresh one arrives.
+    assert!(s.poll_transmit(Duration::from_secs(2), &mut buf).is_none());
+    assert!(s.is_lost());
+    assert_eq!(
+        s.on_measurement(Duration::from_secs(2), &msr(51)),
+        Accepted::Next
+    );
+    assert!(!s.is_lost());
+    assert!(
+        events(&mut s)
+            .iter()
+            .any(|e| matches!(e, Event::Recovered { .. }))
+    );
+}
