@@ -163,6 +163,11 @@ impl Judge {
         }
     }
 
+    /// Whether the newest measurement is still waiting for its reply.
+    pub fn newest_unanswered(&self) -> bool {
+        self.entries.back().is_some_and(|e| e.rtt.is_none())
+    }
+
     /// Replies matched before the next measurement left, since creation.
     pub fn answered_in_time(&self) -> u64 {
         self.answered_in_time

@@ -363,6 +363,11 @@ impl Krc {
         self.events.pop_front()
     }
 
+    /// Whether the last measurement sent has not been answered yet (a reply may be in flight).
+    pub fn reply_outstanding(&self) -> bool {
+        self.judge.newest_unanswered()
+    }
+
     /// Everything measured so far (send jitter is left empty: only the I/O layer knows it).
     pub fn report(&self) -> Report {
         let q = &self.quality_time;

@@ -13,7 +13,9 @@
 //! # Stopping
 //! When `duration` ends or [`EmulatorHandle::stop`] is called, sending ends at once (like
 //! pulling the cable, no `friClose`); `report.final_state` is the state at that moment. The
-//! KRL program ending with the interface closed ends the run too.
+//! KRL program ending with the interface closed ends the run too. Unless stopped, the receiver
+//! then waits up to 100 ms for the reply to the last measurement, so replies still in flight
+//! are judged (late ones as late).
 //!
 //! # Measurements
 //! * send jitter: `t_send − deadline` per measurement against the absolute grid (hdrhistogram,
@@ -42,6 +44,8 @@ const RX_KEEP: usize = 512;
 const RX_RING: usize = 1024;
 /// Receiver read timeout: how quickly it notices `stop`.
 const RX_POLL: Duration = Duration::from_millis(20);
+/// After the last send, how long replies to it are still waited for.
+const LINGER: Duration = Duration::from_millis(100);
 
 #[derive(Clone, Copy)]
 struct RxItem {
@@ -353,6 +357,17 @@ impl Emulator {
                     foreign_answered += 1;
                 }
             }
+        }
+        // A run that ended by itself (script done, or `duration`) still takes the replies in
+        // flight, so that a remote which answered everything is credited with everything even
+        // when the last answer is a few ms late on a loaded machine. `stop` means stop now.
+        let linger_until = epoch.elapsed() + LINGER;
+        while !stop.load(Ordering::Acquire)
+            && self.krc.reply_outstanding()
+            && epoch.elapsed() < linger_until
+        {
+            std::thread::sleep(Duration::from_micros(200));
+            drain(&mut self.krc, &mut self.faults, &mut consumer);
         }
         rx_stop.store(true, Ordering::Release);
         let _ = rx_thread.join();

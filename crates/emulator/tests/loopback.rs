@@ -152,3 +152,78 @@ fn spawned_emulator_stops_on_request() {
     assert!(report.sent > 30, "{}", report.summary());
     assert!(report.answered > 0);
 }
+
+/// A remote that answers every measurement correctly but `delay` after it arrived.
+fn spawn_slow_remote(delay: Duration) -> (SocketAddr, std::thread::JoinHandle<()>) {
+    use contactd_fri::session::{Session, SessionConfig};
+    use contactd_fri::wire::{CMD_LEN, MsrRepr};
+    use std::collections::VecDeque;
+    use std::time::Instant;
+
+    let socket = std::net::UdpSocket::bind(local()).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(1)))
+        .unwrap();
+    let addr = socket.local_addr().unwrap();
+    let thread = std::thread::spawn(move || {
+        let mut session = Session::new(SessionConfig::default());
+        let epoch = Instant::now();
+        let mut queue: VecDeque<(Instant, [u8; CMD_LEN], SocketAddr)> = VecDeque::new();
+        let mut buf = [0u8; 2048];
+        let mut idle_since = Instant::now();
+        // Ends after a second without measurements and nothing left to send.
+        while !(queue.is_empty() && idle_since.elapsed() > Duration::from_secs(1)) {
+            if let Ok((n, from)) = socket.recv_from(&mut buf) {
+                idle_since = Instant::now();
+                if let Ok(msr) = MsrRepr::parse(&buf[..n]) {
+                    let now = epoch.elapsed();
+                    let _ = session.on_measurement(now, &msr);
+                    let mut reply = [0u8; CMD_LEN];
+                    if session.poll_transmit(now, &mut reply).is_some() {
+                        queue.push_back((Instant::now() + delay, reply, from));
+                    }
+                    while session.poll_event().is_some() {}
+                }
+            }
+            while queue
+                .front()
+                .is_some_and(|(due, _, _)| *due <= Instant::now())
+            {
+                let (_, reply, to) = queue.pop_front().unwrap();
+                socket.send_to(&reply, to).unwrap();
+            }
+        }
+    });
+    (addr, thread)
+}
+
+#[test]
+fn replies_still_in_flight_when_the_run_ends_are_judged() {
+    // Every reply is 25 ms late at a 10 ms period: the last two or three are still on their way
+    // when the KRL program closes the interface, and must be counted all the same.
+    let (addr, remote) = spawn_slow_remote(Duration::from_millis(25));
+    let cfg = EmulatorConfig {
+        period_ms: 10,
+        script: vec![
+            contactd_emulator::ScriptStep::FriOpen { seq: None },
+            contactd_emulator::ScriptStep::Wait { seconds: 0.2 },
+            contactd_emulator::ScriptStep::FriClose,
+        ],
+        ..EmulatorConfig::default()
+    };
+    let report = Emulator::new(cfg, run(100, 100.0))
+        .unwrap()
+        .run_blocking(addr, Duration::from_secs(10))
+        .unwrap();
+    remote.join().unwrap();
+    assert!(report.script.completed, "{}", report.summary());
+    assert!(report.sent >= 20, "{}", report.summary());
+    assert_eq!(report.answered, report.sent, "{}", report.summary());
+    assert_eq!(report.answered_in_time, 0, "{}", report.summary());
+    assert_eq!(
+        report.violations.total(),
+        report.violations.late_reply,
+        "{}",
+        report.summary()
+    );
+}
