@@ -41,12 +41,12 @@ pub(crate) fn exp_nonpos(x: f64) -> f64 {
     if x < -708.0 { 0.0 } else { v }
 }
 
-/// [`exp_nonpos`] on four values at once, written so that the compiler vectorises it. The same
-/// range reduction and degree-12 polynomial, evaluated by Estrin's scheme (about half the
-/// dependent steps of Horner's, which is what a few exponentials per sample wait on), so the
-/// result may differ from [`exp_nonpos`] in the last bit.
+/// `2^k p(r)` of [`exp_nonpos`] by Estrin's scheme instead of Horner's: the same range reduction
+/// and degree-12 polynomial with about half the dependent steps, which is what a few
+/// exponentials per sample wait on; the result may differ from [`exp_nonpos`] in the last bit.
+/// Wrong below −708 (callers zero it there) and NaN for NaN.
 #[inline(always)]
-pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
+fn exp_estrin_core(x: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
@@ -67,36 +67,42 @@ pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
         1.0 / 39_916_800.0,
         1.0 / 479_001_600.0,
     ];
-    // A plain loop over the lanes: `array::from_fn` with this body is not always inlined.
-    let mut out = [0.0f64; 4];
-    for l in 0..4 {
-        // Compare-and-select rather than `clamp` (whose NaN rule blocks vectorisation); a NaN
-        // fails both tests and passes through, as with `clamp`.
-        let v = if x[l] < -708.0 { -708.0 } else { x[l] };
-        let xc = if v > 0.0 { 0.0 } else { v };
-        let t = xc * LOG2E + MAGIC;
-        let k = t - MAGIC;
-        let r = (xc - k * LN2_HI) - k * LN2_LO;
-        let r2 = r * r;
-        let r4 = r2 * r2;
-        let r8 = r4 * r4;
-        let p01 = C[0] + C[1] * r;
-        let p23 = C[2] + C[3] * r;
-        let p45 = C[4] + C[5] * r;
-        let p67 = C[6] + C[7] * r;
-        let p89 = C[8] + C[9] * r;
-        let p1011 = C[10] + C[11] * r;
-        let p0_3 = p01 + p23 * r2;
-        let p4_7 = p45 + p67 * r2;
-        let p8_11 = p89 + p1011 * r2;
-        let p8_12 = p8_11 + C[12] * r4;
-        let p = (p0_3 + p4_7 * r4) + p8_12 * r8;
-        let ki = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
-        let scale = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
-        // Below -708 the result underflows to 0; a NaN stays NaN.
-        out[l] = if x[l] < -708.0 { 0.0 } else { p * scale };
-    }
-    out
+    // Compare-and-select rather than `clamp` (whose NaN rule blocks vectorisation); a NaN
+    // fails both tests and passes through, as with `clamp`.
+    let v = if x < -708.0 { -708.0 } else { x };
+    let xc = if v > 0.0 { 0.0 } else { v };
+    let t = xc * LOG2E + MAGIC;
+    let k = t - MAGIC;
+    let r = (xc - k * LN2_HI) - k * LN2_LO;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let p0_3 = (C[0] + C[1] * r) + (C[2] + C[3] * r) * r2;
+    let p4_7 = (C[4] + C[5] * r) + (C[6] + C[7] * r) * r2;
+    let p8_12 = ((C[8] + C[9] * r) + (C[10] + C[11] * r) * r2) + C[12] * r4;
+    let p = (p0_3 + p4_7 * r4) + p8_12 * r8;
+    // `t`'s low 52 bits hold 2^51 + k, so adding 1023 and shifting left by 52 leaves exactly
+    // the biased exponent k + 1023 (k >= -1021 here): 2^k without integer subtraction.
+    p * f64::from_bits(t.to_bits().wrapping_add(1023) << 52)
+}
+
+/// [`exp_nonpos`] by Estrin's scheme, for a few values in straight-line code: below −708 a
+/// branch skips the work (the padding lanes of a block are `-inf`), and independent calls
+/// overlap in the pipeline.
+#[inline(always)]
+pub(crate) fn exp_nonpos_estrin(x: f64) -> f64 {
+    if x < -708.0 { 0.0 } else { exp_estrin_core(x) }
+}
+
+/// [`exp_nonpos_estrin`] on four values at once, for loops over many: the "0 below −708" is a
+/// bit mask instead of a branch, so the compiler vectorises the lanes (with the branch it kept
+/// every lane scalar, 30 % slower over the 5 blocks of M = 20).
+#[inline(always)]
+pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
+    std::array::from_fn(|l| {
+        let keep = if x[l] < -708.0 { 0 } else { u64::MAX };
+        f64::from_bits(exp_estrin_core(x[l]).to_bits() & keep)
+    })
 }
 
 /// Sum with four accumulators (vectorises; order fixed, so results are deterministic).

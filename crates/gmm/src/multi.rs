@@ -189,9 +189,13 @@ fn ln_lanes(x: [f64; LANES]) -> [f64; LANES] {
     // Shift the mantissa into [sqrt(2)/2, sqrt(2)) and move the rest into the exponent k.
     const SQRT_HALF_BITS: u64 = 0x3fe6_a09e_667f_3bcd;
     const ONE_BITS: u64 = 0x3ff0_0000_0000_0000;
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    const TWO_52_BITS: u64 = 0x4330_0000_0000_0000;
     std::array::from_fn(|l| {
         let ix = x[l].to_bits().wrapping_add(ONE_BITS - SQRT_HALF_BITS);
-        let k = ((ix >> 52) as i64 - 1023) as f64;
+        // The exponent bits as the low mantissa bits of 2^52, minus 2^52 + 1023: exact, and
+        // it vectorises (packed i64 -> f64 needs AVX-512).
+        let k = f64::from_bits((ix >> 52) | TWO_52_BITS) - (TWO_52 + 1023.0);
         let m = f64::from_bits((ix & 0x000f_ffff_ffff_ffff) + SQRT_HALF_BITS);
         let f = m - 1.0;
         let hfsq = 0.5 * f * f;

@@ -1,7 +1,7 @@
 //! Per-sample scoring for the real-time path: everything is precomputed in [`Scorer::new`].
 
 use crate::kernels::{MAX_FIXED, dispatch_dim};
-use crate::linalg::exp_nonpos_lanes;
+use crate::linalg::{exp_nonpos_estrin, exp_nonpos_lanes};
 use crate::model::Gmm;
 
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -275,7 +275,14 @@ fn lse_lanes(v: [f64; LANES]) -> (f64, [f64; LANES]) {
     if m == f64::NEG_INFINITY || m.is_nan() {
         return (m, v);
     }
-    let mut e = exp_nonpos_lanes([v[0] - m, v[1] - m, v[2] - m, v[3] - m]);
+    // Not [`exp_nonpos_lanes`]: for one block, scalar lanes overlap in the pipeline anyway and
+    // the padding lane costs a predicted branch; the packed form measured slower at M = 3.
+    let mut e = [
+        exp_nonpos_estrin(v[0] - m),
+        exp_nonpos_estrin(v[1] - m),
+        exp_nonpos_estrin(v[2] - m),
+        exp_nonpos_estrin(v[3] - m),
+    ];
     let s = (e[0] + e[1]) + (e[2] + e[3]);
     let inv = 1.0 / s;
     for x in &mut e {
