@@ -5,7 +5,9 @@
 //! Everything is real: UDP over 127.0.0.1, files in temp dirs, the real daemon threads.
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use contactd::config::Config;
@@ -255,4 +257,63 @@ pub fn check_mcap(files: &[&Path], spec: &serde_json::Value) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     stdout
+}
+
+/// Watches for the host not running this process on time (a VM's steal time, a machine busy
+/// compiling): a thread sleeps 1 ms at a time and records every sleep that took more than
+/// 1 ms longer. Timing assertions add what it saw to their slack, so that they fail on the
+/// code's timing, not on the host's (a clean-clone CI run saw 25 watchdog expiries in a 5 s
+/// soak).
+#[derive(Debug)]
+pub struct StallMeter {
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<Vec<Duration>>,
+}
+
+/// What a [`StallMeter`] saw: the excess of each late wake-up.
+#[derive(Clone, Debug, Default)]
+pub struct Stalls(pub Vec<Duration>);
+
+impl StallMeter {
+    /// Starts watching.
+    pub fn start() -> StallMeter {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let tick = Duration::from_millis(1);
+            let mut seen = Vec::new();
+            while !flag.load(Ordering::Relaxed) {
+                let t0 = Instant::now();
+                std::thread::sleep(tick);
+                let excess = t0.elapsed().saturating_sub(tick);
+                if excess > Duration::from_millis(1) {
+                    seen.push(excess);
+                }
+            }
+            seen
+        });
+        StallMeter { stop, thread }
+    }
+
+    /// Stops watching and returns what was seen.
+    pub fn finish(self) -> Stalls {
+        self.stop.store(true, Ordering::Relaxed);
+        Stalls(self.thread.join().unwrap_or_default())
+    }
+}
+
+impl Stalls {
+    /// The longest stall (zero if none).
+    pub fn worst(&self) -> Duration {
+        self.0.iter().copied().max().unwrap_or(Duration::ZERO)
+    }
+
+    /// How many replies these stalls can make late at `period`: each stall delays the
+    /// measurements it covers and the one after it.
+    pub fn late_budget(&self, period: Duration) -> u64 {
+        self.0
+            .iter()
+            .map(|s| s.as_nanos().div_ceil(period.as_nanos().max(1)) as u64 + 1)
+            .sum()
+    }
 }

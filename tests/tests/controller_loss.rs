@@ -19,7 +19,9 @@ fn silence_is_detected_within_three_cycles_and_a_restarted_controller_is_taken_u
         ScriptStep::Wait { seconds: 0.3 },
         ScriptStep::FriClose,
     ];
+    let meter = StallMeter::start();
     let s = run_session(loopback_config(None, None), emu, run);
+    let stalls = meter.finish();
     let r = &s.report;
     assert_eq!(r.answered, r.sent, "{}", r.summary());
     let snap = &s.summary.snapshot;
@@ -34,17 +36,20 @@ fn silence_is_detected_within_three_cycles_and_a_restarted_controller_is_taken_u
             lost += 1;
             let silent = w[1].recv_realtime_ns.saturating_sub(w[0].recv_realtime_ns);
             eprintln!(
-                "lost reported after {:.2} ms of silence",
-                silent as f64 / 1e6
+                "lost reported after {:.2} ms of silence; host stalls {:?}",
+                silent as f64 / 1e6,
+                stalls.0
             );
             // The watchdog's deadline is 3 cycles after the last measurement; what the wall
             // clock adds is the wake-up of a thread without SCHED_FIFO on a 2-core machine that
-            // may be compiling at the same time (seen: 10.8 ms), so the slack is generous. Never
-            // early is the strict side.
+            // may be compiling at the same time (seen: 10.8 ms), so the slack is generous, plus
+            // any stall of the host the meter saw. Never early is the strict side.
+            let slack = 20_000_000 + stalls.worst().as_nanos() as u64;
             assert!(
-                silent >= 3 * period_ns - 1_000_000 && silent < 3 * period_ns + 20_000_000,
-                "lost reported after {:.1} ms of silence (3 cycles = 30 ms)",
-                silent as f64 / 1e6
+                silent >= 3 * period_ns - 1_000_000 && silent < 3 * period_ns + slack,
+                "lost reported after {:.1} ms of silence (3 cycles = 30 ms, slack {:.1} ms)",
+                silent as f64 / 1e6,
+                slack as f64 / 1e6
             );
         }
     }

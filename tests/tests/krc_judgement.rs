@@ -11,19 +11,28 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     let (_, model_path) = test_model();
     let run = first_samples(&bundled_run("shore30", 5), 600);
     // 2× real time: a datagram every 5 ms of wall time.
+    let meter = StallMeter::start();
     let s = run_session(
         loopback_config(Some(model_path), None),
         emulator_config(10, 2.0),
         run,
     );
+    let stalls = meter.finish();
     let r = &s.report;
     assert_eq!(r.answered, r.sent, "{}", r.summary());
     // Every reply must arrive; a reply may be late only when the host deschedules this VM (one
-    // 8.9 ms round trip in 610 was seen on an idle 2-vCPU CI guest). The judge's rating of late
-    // replies is tested without sockets in `contactd_emulator::judge`; the reply path's cost is
-    // benchmarked (docs/benchmarks.md), not timed here.
+    // 8.9 ms round trip in 610 was seen on an idle 2-vCPU CI guest): 1 % of them, plus what
+    // the stalls a meter thread saw can explain. The judge's rating of late replies is tested
+    // without sockets in `contactd_emulator::judge`; the reply path's cost is benchmarked
+    // (docs/benchmarks.md), not timed here.
     let late = r.sent - r.answered_in_time;
-    assert!(late <= r.sent / 100, "{late} late replies: {}", r.summary());
+    let budget = r.sent / 100 + stalls.late_budget(std::time::Duration::from_millis(5));
+    assert!(
+        late <= budget,
+        "{late} late replies (budget {budget}, host stalls {:?}): {}",
+        stalls.0,
+        r.summary()
+    );
     // A late reply is also counted as a violation; nothing else may be.
     assert_eq!(r.violations.late_reply, late, "{:?}", r.violations);
     assert_eq!(r.violations.total() - late, 0, "{:?}", r.violations);

@@ -13,7 +13,7 @@ use contactd::publish::client::{Message, Subscriber};
 use contactd::publish::protocol::flags;
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriQuality, FriState, MSR_LEN, MsrRepr};
-use contactd_tests::{bundled_run, first_samples, loopback_config, subscribe};
+use contactd_tests::{StallMeter, bundled_run, first_samples, loopback_config, subscribe};
 
 /// A hand-driven controller: one socket, explicit counters, states and timing.
 struct Krc {
@@ -96,8 +96,10 @@ fn silence_is_detected_within_3_cycles_and_published() {
     let mut sub = subscribe(&handle);
     let period = 0.010_f32;
     let mut krc = Krc::new(&handle, period);
+    let meter = StallMeter::start();
     krc.run(100, 30, FriState::Mon);
     let got = collect(&mut sub, |s| s.flags & flags::CONTROLLER_LOST != 0);
+    let stalls = meter.finish();
     let marker = got.last().expect("marker");
     let last = got
         .iter()
@@ -112,16 +114,21 @@ fn silence_is_detected_within_3_cycles_and_published() {
     // Receive time of the last measurement → time the marker was raised.
     let silent_ms = (marker.recv_realtime_ns - last.recv_realtime_ns) as f64 / 1e6;
     let watchdog_ms = 3.0 * f64::from(period) * 1e3;
-    eprintln!("controller lost after {silent_ms:.2} ms of silence (watchdog {watchdog_ms} ms)");
+    eprintln!(
+        "controller lost after {silent_ms:.2} ms of silence (watchdog {watchdog_ms} ms); host \
+         stalls {:?}",
+        stalls.0
+    );
     assert!(
         silent_ms >= watchdog_ms - 0.5,
         "raised early: {silent_ms} ms"
     );
     // Detected within the 3 cycles; the slack is the OS waking the FRI thread on a loaded
-    // machine, one period at most.
+    // machine, one period at most, plus any stall of the host the meter saw.
+    let slack_ms = f64::from(period) * 1e3 + stalls.worst().as_secs_f64() * 1e3;
     assert!(
-        silent_ms <= watchdog_ms + f64::from(period) * 1e3,
-        "raised late: {silent_ms} ms"
+        silent_ms <= watchdog_ms + slack_ms,
+        "raised late: {silent_ms} ms (slack {slack_ms:.1} ms)"
     );
     let t = handle.telemetry();
     assert_eq!(t.fri.controller_lost.load(Relaxed), 1);

@@ -172,11 +172,24 @@ fn io_err(what: &'static str, daemon: SocketAddr) -> impl FnOnce(io::Error) -> C
     }
 }
 
-fn is_timeout(e: &io::Error) -> bool {
-    matches!(
-        e.kind(),
-        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-    )
+/// What a failed `recv` means for a wait with a deadline.
+#[derive(Debug, PartialEq)]
+enum RecvFailure {
+    /// The timeout passed.
+    Timeout,
+    /// A signal cut the wait short (e.g. `Ctrl-Z` then `fg`, or a debugger): wait again for the
+    /// time that is left. `SO_RCVTIMEO` waits are not restarted by the kernel.
+    Interrupted,
+    /// A real error.
+    Fatal,
+}
+
+fn recv_failure(e: &io::Error) -> RecvFailure {
+    match e.kind() {
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut => RecvFailure::Timeout,
+        io::ErrorKind::Interrupted => RecvFailure::Interrupted,
+        _ => RecvFailure::Fatal,
+    }
 }
 
 fn bind_for(daemon: SocketAddr, bind: Option<SocketAddr>) -> Result<UdpSocket, ClientError> {
@@ -244,8 +257,11 @@ fn exchange(
                 .map_err(io_err("set_read_timeout", daemon))?;
             let n = match sock.recv(buf) {
                 Ok(n) => n,
-                Err(e) if is_timeout(&e) => break,
-                Err(e) => return Err(io_err("recv", daemon)(e)),
+                Err(e) => match recv_failure(&e) {
+                    RecvFailure::Timeout => break,
+                    RecvFailure::Interrupted => continue,
+                    RecvFailure::Fatal => return Err(io_err("recv", daemon)(e)),
+                },
             };
             let d = &buf[..n];
             let Ok(pkt) = Packet::new_checked(d) else {
@@ -449,8 +465,11 @@ impl Subscriber {
                 .map_err(io_err("set_read_timeout", self.daemon))?;
             let n = match self.sock.recv(&mut self.buf) {
                 Ok(n) => n,
-                Err(e) if is_timeout(&e) => return Ok(None),
-                Err(e) => return Err(io_err("recv", self.daemon)(e)),
+                Err(e) => match recv_failure(&e) {
+                    RecvFailure::Timeout => return Ok(None),
+                    RecvFailure::Interrupted => continue,
+                    RecvFailure::Fatal => return Err(io_err("recv", self.daemon)(e)),
+                },
             };
             self.last_len = n;
             let d = &self.buf[..n];
@@ -616,4 +635,18 @@ pub fn status_with(
         daemon,
         attempts: 3,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_interrupted_wait_is_retried_not_an_error() {
+        let kind = |k| recv_failure(&io::Error::from(k));
+        assert_eq!(kind(io::ErrorKind::Interrupted), RecvFailure::Interrupted);
+        assert_eq!(kind(io::ErrorKind::WouldBlock), RecvFailure::Timeout);
+        assert_eq!(kind(io::ErrorKind::TimedOut), RecvFailure::Timeout);
+        assert_eq!(kind(io::ErrorKind::ConnectionRefused), RecvFailure::Fatal);
+    }
 }
