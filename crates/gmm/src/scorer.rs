@@ -21,7 +21,9 @@ pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// - `x.len() != dim` gives `NaN` (and leaves `out` untouched);
 /// - any NaN or infinite value in `x` gives `NaN` (and fills `out` with `NaN`);
 /// - a finite sample however far from every component gives a finite, very negative value
-///   (log-sum-exp), and responsibilities that still sum to 1.
+///   (log-sum-exp), and responsibilities that still sum to 1, as long as its squared
+///   Mahalanobis distance is finite: a sample some 1e150 standard deviations out overflows the
+///   quadratic form to `+inf` and gets `-inf` (every component then has likelihood 0).
 #[derive(Clone, Debug)]
 pub struct Scorer {
     dim: usize,

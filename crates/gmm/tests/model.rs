@@ -82,6 +82,9 @@ fn scorer_matches_closed_form_and_is_finite_far_away() {
     assert_eq!(naive, f64::NEG_INFINITY);
     assert!(sc.log_likelihood(&far).is_finite());
     assert!(sc.log_likelihood(&far) < -1e7);
+    // So far out that the quadratic form overflows: -inf, as documented, never NaN.
+    let beyond = [1e160, -1e160, 1e160];
+    assert_eq!(sc.log_likelihood(&beyond), f64::NEG_INFINITY);
 }
 
 #[test]
