@@ -26,7 +26,8 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     // without sockets in `contactd_emulator::judge`; the reply path's cost is benchmarked
     // (docs/benchmarks.md), not timed here.
     let late = r.sent - r.answered_in_time;
-    let budget = r.sent / 100 + stalls.late_budget(std::time::Duration::from_millis(5));
+    let idle_budget = r.sent / 100;
+    let budget = idle_budget + stalls.late_budget(std::time::Duration::from_millis(5));
     assert!(
         late <= budget,
         "{late} late replies (budget {budget}, host stalls {:?}): {}",
@@ -39,11 +40,11 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     assert!(r.entered_cmd(), "friStart needs PERFECT: {}", r.summary());
     // The KRC rates the link by those late replies: PERFECT to the end when no more than 1 %
     // were late; when host stalls made more of them late, it may have stepped down to OK.
-    let strict = late <= r.sent / 100;
-    let floor = if strict {
-        QualityLevel::Perfect
+    let strict = late <= idle_budget;
+    let (floor, wire): (_, &[&str]) = if strict {
+        (QualityLevel::Perfect, &["PERFECT"])
     } else {
-        QualityLevel::Ok
+        (QualityLevel::Ok, &["PERFECT", "OK"])
     };
     assert!(
         r.quality.final_level.is_some_and(|q| q >= floor),
@@ -53,15 +54,11 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     assert!(r.script.completed, "{}", r.summary());
 
     let snap = &s.summary.snapshot;
-    if strict {
-        assert_eq!(snap["fri"]["quality"], "PERFECT");
-    } else {
-        assert!(
-            snap["fri"]["quality"] == "PERFECT" || snap["fri"]["quality"] == "OK",
-            "{}",
-            snap["fri"]["quality"]
-        );
-    }
+    let quality = &snap["fri"]["quality"];
+    assert!(
+        wire.iter().any(|w| quality == w),
+        "daemon saw quality {quality}, want one of {wire:?}"
+    );
     assert_eq!(snap["fri"]["replied"], r.sent);
     // friStop is a CMD→MON change on the wire: reported once, as a flag and a counter.
     assert_eq!(snap["fallbacks_to_mon"], 1);

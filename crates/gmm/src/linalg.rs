@@ -96,7 +96,7 @@ pub(crate) fn exp_nonpos_estrin(x: f64) -> f64 {
 
 /// [`exp_nonpos_estrin`] on four values at once, for loops over many: the "0 below −708" is a
 /// bit mask instead of a branch, so the compiler vectorises the lanes (with the branch it kept
-/// every lane scalar, 30 % slower over the 5 blocks of M = 20).
+/// every lane scalar; the scorer at M = 20, 5 blocks, was about 20 % slower).
 #[inline(always)]
 pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
     std::array::from_fn(|l| {
