@@ -206,11 +206,7 @@ fn main() {
 
     // Models: a classifier trained on the short run (fixed mixture, quick) and a bare GMM.
     let cfg = TrainConfig {
-        fixed: Some(MixtureConfig {
-            n_components: 2,
-            covariance: Covariance::Full,
-            reg_covar: 1e-3,
-        }),
+        fixed: Some(MixtureConfig::wrench(2, Covariance::Full, 1e-3)),
         leak_grid: vec![1e-3],
         tempering_grid: vec![0.2],
         max_iter: 30,

@@ -62,11 +62,7 @@ pub fn test_model() -> &'static (Model, PathBuf) {
     MODEL.get_or_init(|| {
         let runs = vec![bundled_run("shore30", 0), bundled_run("shore30", 1)];
         let cfg = contactd_classifier::train::TrainConfig {
-            fixed: Some(MixtureConfig {
-                n_components: 3,
-                covariance: Covariance::Full,
-                reg_covar: 1e-4,
-            }),
+            fixed: Some(MixtureConfig::wrench(3, Covariance::Full, 1e-4)),
             leak_grid: vec![1e-3],
             tempering_grid: vec![0.1],
             max_fit_samples: 1500,

@@ -25,11 +25,7 @@ fn runs() -> Vec<Run> {
 
 fn model(runs: &[Run], m: usize) -> Model {
     let cfg = TrainConfig {
-        fixed: Some(MixtureConfig {
-            n_components: m,
-            covariance: Covariance::Full,
-            reg_covar: 1e-3,
-        }),
+        fixed: Some(MixtureConfig::wrench(m, Covariance::Full, 1e-3)),
         search: Search::Grid,
         stage_cap_grid: vec![1],
         max_iter: 50,

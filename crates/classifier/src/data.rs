@@ -2,7 +2,7 @@
 //! the model's phases, per-phase samples and durations.
 
 use crate::error::ClassifierError;
-use crate::features::{Scaling, tared};
+use crate::features::{FeatureSet, Scaling, tared};
 use crate::{DIM, MAX_PHASES};
 use contactd_recording::{DEFAULT_PHASE_NAMES, Run};
 
@@ -128,7 +128,8 @@ pub(crate) struct FitData {
     pub scaling: Scaling,
     /// Per phase, row-major standardised samples (possibly thinned).
     pub per_phase: Vec<Vec<f64>>,
-    /// Per phase, tared but not standardised samples (all of them; for the CFC).
+    /// Per phase, tared wrenches (not mapped to features, not standardised; all of them; for
+    /// the CFC, which works on the wrench as in the paper).
     pub raw_per_phase: Vec<Vec<[f64; DIM]>>,
     /// Mean length (samples) of a contiguous segment of each phase.
     pub mean_duration: Vec<f64>,
@@ -148,6 +149,7 @@ impl FitData {
         runs: &[&Prepared],
         n: usize,
         tare_s: f64,
+        features: FeatureSet,
         max_per_phase: usize,
     ) -> Result<FitData, ClassifierError> {
         let all: Vec<[f64; DIM]> = runs
@@ -159,7 +161,7 @@ impl FitData {
                     .map(|(_, x)| *x)
             })
             .collect();
-        let scaling = Scaling::fit(tare_s, &all);
+        let scaling = Scaling::fit(tare_s, features, &all);
         let mut raw_per_phase: Vec<Vec<[f64; DIM]>> = vec![Vec::new(); n];
         let mut seg_total = vec![0.0; n];
         let mut seg_count = vec![0.0; n];

@@ -15,6 +15,7 @@ use crate::bank::{Bank, confusion, decide_filtered};
 use crate::cfc::Cfc;
 use crate::data::Prepared;
 use crate::error::ClassifierError;
+use crate::features::FeatureSet;
 use crate::metrics::{Confusion, PhaseMetrics};
 use crate::model::{Covariance, MixtureConfig, Model};
 use crate::online::classify_run;
@@ -253,7 +254,7 @@ fn baseline_rows(
 
     // CFC: its "training" is a mean and a standard deviation per feature.
     let t0 = Instant::now();
-    let data = crate::data::FitData::new(&refs, phases.len(), cfg.tare_s, 0)?;
+    let data = crate::data::FitData::new(&refs, phases.len(), cfg.tare_s, FeatureSet::Wrench, 0)?;
     let cfc = Cfc::fit(&data.raw_per_phase).ok_or_else(|| ClassifierError::TooFewSamples {
         phase: "(some phase)".into(),
         got: 0,
@@ -293,11 +294,7 @@ fn baseline_rows(
     };
     let reg = 1e-6;
     for (name, m) in [("single Gaussian per phase", 1usize), ("EM-GMM (M = 3)", 3)] {
-        let mix = MixtureConfig {
-            n_components: m,
-            covariance: Covariance::Full,
-            reg_covar: reg,
-        };
+        let mix = MixtureConfig::wrench(m, Covariance::Full, reg);
         let t0 = Instant::now();
         match fit_bank(&cfg, phases, &refs, &mix) {
             Ok((bank, data)) => {
@@ -323,11 +320,7 @@ fn baseline_rows(
     let mut curve = Vec::new();
     let mut best: Option<(usize, f64, f64)> = None;
     for m in 1..=opts.paper_m_max.max(1) {
-        let mix = MixtureConfig {
-            n_components: m,
-            covariance: Covariance::Full,
-            reg_covar: reg,
-        };
+        let mix = MixtureConfig::wrench(m, Covariance::Full, reg);
         match fit_bank(&cfg, phases, &refs, &mix) {
             Ok((bank, data)) => {
                 let (csr, csrf) = score_bank(&bank, &data);

@@ -1,5 +1,5 @@
-//! Feature pre-processing shared by training and the online path: an optional causal tare and
-//! per-channel standardisation.
+//! Feature pre-processing shared by training and the online path: an optional causal tare, the
+//! feature map ([`FeatureSet`]) and per-channel standardisation.
 //!
 //! The tare subtracts the mean wrench of the first `tare_s` seconds of a run. Online, the
 //! classifier cannot wait for the window to end, so during the window it subtracts the running
@@ -12,15 +12,88 @@ use crate::DIM;
 use contactd_recording::Run;
 use serde::{Deserialize, Serialize};
 
-/// Scaling stored in the model: `x' = (w − tare − mean) / std` per channel.
+/// What the mixtures see of a (tared) wrench `[fx fy fz tx ty tz]`.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureSet {
+    /// The wrench itself, as in the paper.
+    #[default]
+    Wrench,
+    /// The six invariants of the wrench under a rotation of the tool about its z axis:
+    /// `|f_xy|, fz, |t_xy|, tz, f_xy · t_xy, f_xy × t_xy`. The peg is round, so the contact
+    /// physics is the same whichever way the lateral force points; which way it points depends
+    /// on where the hole happens to be, which varies from run to run.
+    AxisInvariant,
+}
+
+impl FeatureSet {
+    /// Both sets, in order of preference on equal CV scores (the paper's first).
+    pub const ALL: [FeatureSet; 2] = [FeatureSet::Wrench, FeatureSet::AxisInvariant];
+
+    /// Maps a tared wrench to the features in place.
+    #[inline]
+    pub fn apply(self, x: &mut [f64; DIM]) {
+        if self == FeatureSet::AxisInvariant {
+            let [fx, fy, fz, tx, ty, tz] = *x;
+            // `sqrt` of the sum rather than `hypot`: several times faster, and a wrench large
+            // enough to overflow the square (1e154 N) gives +inf, which the scorer rejects.
+            *x = [
+                (fx * fx + fy * fy).sqrt(),
+                fz,
+                (tx * tx + ty * ty).sqrt(),
+                tz,
+                fx * tx + fy * ty,
+                fx * ty - fy * tx,
+            ];
+        }
+    }
+
+    /// Channel names, for plots and reports.
+    pub fn channels(self) -> [&'static str; DIM] {
+        match self {
+            FeatureSet::Wrench => ["fx", "fy", "fz", "tx", "ty", "tz"],
+            FeatureSet::AxisInvariant => ["|f_xy|", "fz", "|t_xy|", "tz", "f·t", "f×t"],
+        }
+    }
+}
+
+impl std::fmt::Display for FeatureSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            FeatureSet::Wrench => "wrench",
+            FeatureSet::AxisInvariant => "axis-invariant",
+        })
+    }
+}
+
+impl std::str::FromStr for FeatureSet {
+    type Err = String;
+    fn from_str(s: &str) -> Result<FeatureSet, String> {
+        match s {
+            "wrench" => Ok(FeatureSet::Wrench),
+            "axis-invariant" => Ok(FeatureSet::AxisInvariant),
+            _ => Err(format!(
+                "{s:?} is not a feature set (wrench, axis-invariant)"
+            )),
+        }
+    }
+}
+
+/// Scaling stored in the model: `x' = (φ(w − tare) − mean) / std` per channel, with `φ` the
+/// feature map.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scaling {
     /// Tare window in s (0 = no tare).
     pub tare_s: f64,
-    /// Per-channel mean of the (tared) training features.
+    /// The feature map (absent in files written before it existed: the wrench).
+    #[serde(default)]
+    pub features: FeatureSet,
+    /// Per-channel mean of the training features.
     pub mean: [f64; DIM],
-    /// Per-channel standard deviation of the (tared) training features (finite, > 0).
+    /// Per-channel standard deviation of the training features (finite, > 0).
     pub std: [f64; DIM],
 }
 
@@ -29,24 +102,33 @@ impl Scaling {
     pub fn identity() -> Scaling {
         Scaling {
             tare_s: 0.0,
+            features: FeatureSet::Wrench,
             mean: [0.0; DIM],
             std: [1.0; DIM],
         }
     }
 
-    /// Mean and standard deviation of `xs` (floored at 1e-9 relative to the mean's size, and 1
-    /// for a constant channel), keeping `tare_s`.
-    pub fn fit(tare_s: f64, xs: &[[f64; DIM]]) -> Scaling {
+    /// Mean and standard deviation of the features of the tared wrenches `xs` (floored at 1e-9
+    /// relative to the mean's size, and 1 for a constant channel), keeping `tare_s`.
+    pub fn fit(tare_s: f64, features: FeatureSet, xs: &[[f64; DIM]]) -> Scaling {
         let n = xs.len().max(1) as f64;
+        let xs: Vec<[f64; DIM]> = xs
+            .iter()
+            .map(|w| {
+                let mut x = *w;
+                features.apply(&mut x);
+                x
+            })
+            .collect();
         let mut mean = [0.0; DIM];
-        for x in xs {
+        for x in &xs {
             for d in 0..DIM {
                 mean[d] += x[d];
             }
         }
         mean.iter_mut().for_each(|m| *m /= n);
         let mut var = [0.0; DIM];
-        for x in xs {
+        for x in &xs {
             for d in 0..DIM {
                 var[d] += (x[d] - mean[d]).powi(2);
             }
@@ -60,12 +142,18 @@ impl Scaling {
                 1.0
             };
         }
-        Scaling { tare_s, mean, std }
+        Scaling {
+            tare_s,
+            features,
+            mean,
+            std,
+        }
     }
 
-    /// Standardises one (tared) sample in place.
+    /// Maps one tared wrench to its features and standardises them, in place.
     #[inline]
     pub fn apply(&self, x: &mut [f64; DIM]) {
+        self.features.apply(x);
         for d in 0..DIM {
             x[d] = (x[d] - self.mean[d]) / self.std[d];
         }
@@ -203,7 +291,7 @@ mod tests {
         let xs: Vec<[f64; DIM]> = (0..10)
             .map(|i| [i as f64, 5.0, -(i as f64), 0.0, 1.0, 2.0 * i as f64])
             .collect();
-        let s = Scaling::fit(0.0, &xs);
+        let s = Scaling::fit(0.0, FeatureSet::Wrench, &xs);
         assert!((s.mean[0] - 4.5).abs() < 1e-12);
         assert_eq!(s.std[1], 1.0); // constant channel
         let mut x = xs[0];
@@ -213,5 +301,77 @@ mod tests {
         let mut bad = s.clone();
         bad.std[3] = 0.0;
         assert_eq!(bad.check().unwrap_err().0, "scaling.std[3]");
+    }
+
+    /// Rotates the lateral force and torque together by `a` about z.
+    fn rotated(w: [f64; DIM], a: f64) -> [f64; DIM] {
+        let (s, c) = a.sin_cos();
+        [
+            c * w[0] - s * w[1],
+            s * w[0] + c * w[1],
+            w[2],
+            c * w[3] - s * w[4],
+            s * w[3] + c * w[4],
+            w[5],
+        ]
+    }
+
+    #[test]
+    fn axis_invariants_do_not_change_when_the_tool_turns_about_z() {
+        let w = [1.5, -2.0, 9.0, 0.12, 0.07, -0.01];
+        let mut base = w;
+        FeatureSet::AxisInvariant.apply(&mut base);
+        assert!((base[0] - 2.5).abs() < 1e-12); // |(1.5, -2)|
+        assert_eq!(base[1], 9.0);
+        assert_eq!(base[3], -0.01);
+        for a in [0.3, 1.0, 2.5, -1.7] {
+            let mut r = rotated(w, a);
+            FeatureSet::AxisInvariant.apply(&mut r);
+            for d in 0..DIM {
+                assert!((r[d] - base[d]).abs() < 1e-12, "channel {d} at {a} rad");
+            }
+            // The wrench itself does change, so the test can tell the two apart.
+            let mut raw = rotated(w, a);
+            FeatureSet::Wrench.apply(&mut raw);
+            assert!((raw[0] - w[0]).abs() > 1e-3);
+        }
+        // Mirroring the lateral plane flips the sign of the cross term only.
+        let mut m = [w[0], -w[1], w[2], w[3], -w[4], w[5]];
+        FeatureSet::AxisInvariant.apply(&mut m);
+        assert!((m[5] + base[5]).abs() < 1e-12 && (m[4] - base[4]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn scaling_maps_before_it_standardises_and_names_parse() {
+        let xs: Vec<[f64; DIM]> = (0..20)
+            .map(|i| {
+                let a = i as f64 * 0.7;
+                rotated(
+                    [3.0 + (i % 3) as f64, 0.0, 1.0 + i as f64, 0.2, 0.0, 0.0],
+                    a,
+                )
+            })
+            .collect();
+        let s = Scaling::fit(0.0, FeatureSet::AxisInvariant, &xs);
+        assert_eq!(s.features, FeatureSet::AxisInvariant);
+        assert!((s.mean[0] - 3.95).abs() < 1e-12, "{}", s.mean[0]); // mean of |f_xy|
+        let mut x = xs[4];
+        s.apply(&mut x);
+        let mut y = xs[4];
+        FeatureSet::AxisInvariant.apply(&mut y);
+        assert!((x[0] - (y[0] - s.mean[0]) / s.std[0]).abs() < 1e-12);
+        for f in FeatureSet::ALL {
+            assert_eq!(f.to_string().parse::<FeatureSet>(), Ok(f));
+        }
+        assert!(
+            "rotated"
+                .parse::<FeatureSet>()
+                .unwrap_err()
+                .contains("wrench")
+        );
+        // Files written before the feature map existed are wrench models.
+        let old = r#"{"tare_s":0.0,"mean":[0,0,0,0,0,0],"std":[1,1,1,1,1,1]}"#;
+        let s: Scaling = serde_json::from_str(old).unwrap();
+        assert_eq!(s.features, FeatureSet::Wrench);
     }
 }

@@ -3,9 +3,10 @@
 //! ```json
 //! { "format": "contactd-classifier-model", "version": 1,
 //!   "phases": ["approach", …], "sample_rate_hz": 100.0, "dim": 6,
-//!   "scaling": { "tare_s": 0.0, "mean": [6], "std": [6] },
+//!   "scaling": { "tare_s": 0.0, "features": "wrench", "mean": [6], "std": [6] },
 //!   "priors": { "kind": "equal", "values": [N] },
-//!   "config": { "n_components": 3, "covariance": "full", "reg_covar": 1e-4 },
+//!   "config": { "n_components": 3, "covariance": "full", "reg_covar": 1e-4,
+//!               "features": "wrench" },
 //!   "mixtures": [ <contactd-gmm model>, … one per phase ],
 //!   "filter": { "stay": [N], "stages": [N], "stage_cap": 256, "leak": 1e-9,
 //!               "tempering": 0.02, "initial": [N] },
@@ -14,12 +15,13 @@
 //!
 //! Loading checks, in this order, and names the first bad place: JSON syntax and shape (line
 //! and column; unknown fields are rejected), `format`, `version`, phases (2..=[`MAX_PHASES`],
-//! unique, non-empty), sample rate, dimension, scaling (finite, `std > 0`), priors
+//! unique, non-empty), sample rate, dimension, scaling (finite, `std > 0`, the configuration's
+//! feature set; `features` may be absent, meaning the wrench, as in older files), priors
 //! (probabilities summing to 1), configuration, each mixture (through `contactd-gmm`'s own
 //! validation, plus its dimension), and the filter parameters (ranges in [`crate::filter`]).
 
 use crate::error::ModelError;
-use crate::features::Scaling;
+use crate::features::{FeatureSet, Scaling};
 use crate::filter::FilterParams;
 use crate::train::TrainReport;
 use crate::{DIM, MAX_PHASES};
@@ -84,6 +86,21 @@ pub struct MixtureConfig {
     pub covariance: Covariance,
     /// Added to covariance diagonals (in standardised units).
     pub reg_covar: f64,
+    /// What the mixtures are fitted on (absent in files written before it existed: the wrench).
+    #[serde(default)]
+    pub features: FeatureSet,
+}
+
+impl MixtureConfig {
+    /// A configuration on the paper's features, the wrench.
+    pub fn wrench(n_components: usize, covariance: Covariance, reg_covar: f64) -> MixtureConfig {
+        MixtureConfig {
+            n_components,
+            covariance,
+            reg_covar,
+            features: FeatureSet::Wrench,
+        }
+    }
 }
 
 impl fmt::Display for MixtureConfig {
@@ -92,7 +109,11 @@ impl fmt::Display for MixtureConfig {
             f,
             "M={} {} reg={:e}",
             self.n_components, self.covariance, self.reg_covar
-        )
+        )?;
+        if self.features != FeatureSet::Wrench {
+            write!(f, " {}", self.features)?;
+        }
+        Ok(())
     }
 }
 
@@ -402,6 +423,15 @@ fn validate(p: &ModelParts) -> Result<(), ModelError> {
     p.scaling
         .check()
         .map_err(|(f, problem)| ModelError::field(f, problem))?;
+    if p.scaling.features != p.config.features {
+        return Err(ModelError::field(
+            "scaling.features",
+            format!(
+                "is {}, but config.features is {}: the scaling belongs to other features",
+                p.scaling.features, p.config.features
+            ),
+        ));
+    }
     if p.priors.values.len() != n {
         return Err(ModelError::field(
             "priors.values",

@@ -1,21 +1,21 @@
 //! Training: the phase bank, DSM selection by cross-validation, and the filter parameters.
 //!
 //! Selection (the paper's "distribution similarity measure", done honestly): every candidate
-//! mixture configuration (M, covariance type, `reg_covar`) is scored by its classification
+//! mixture configuration (feature set, M, covariance type, `reg_covar`) is scored by its classification
 //! success rate (CSR) under leave-one-run-out cross-validation over the training runs, or on
 //! explicit validation runs. Each fold fits its scaling, mixtures and phase durations on its own
 //! fitting runs only; test runs are not an argument here at all. For each configuration and
 //! fold the held-out log-likelihoods are computed once, and the geometric filter grid (leak ×
 //! tempering) is scored on them. The best configuration wins (ties → smaller M, then full before
-//! diag, then smaller `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage
+//! diag, then the wrench before its axis invariants, then smaller `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage
 //! cap × leak mode × leak × tempering, duration chains from each fold's own runs) is scored on
 //! their held-out log-likelihoods, so the filter parameters come from the same cross-validation.
 //! The whole table goes into the report. The final mixtures are then fitted on all training runs.
 //!
 //! Search ([`Search`]): `Grid` scores every M = 1..=m_max × covariance × `reg_covar`.
 //! `Staged` (the default, to keep 2-core training fast) first sweeps M = 1..=m_max with full
-//! covariance and the middle `reg_covar`, then refines the best `refine` values of M over every
-//! covariance type and `reg_covar`.
+//! covariance and the middle `reg_covar` on every feature set, then refines the best `refine`
+//! values of M of each feature set over every covariance type and `reg_covar`.
 //!
 //! Fits run in parallel (rayon) over folds × configurations × phases; each fit has its own seed
 //! (`seed + phase index`) and results are collected in a fixed order, so the same inputs and
@@ -25,6 +25,7 @@ use crate::bank::{Bank, EmOptions, confusion, decide_filtered, fit_phase};
 use crate::cv::{self, RunRef};
 use crate::data::{FitData, Prepared, phase_names, rate_of};
 use crate::error::ClassifierError;
+use crate::features::FeatureSet;
 use crate::filter::{
     FilterParams, LEAK_RANGE, LeakMode, MAX_STAGES, TEMPERING_RANGE, chain_from_durations,
 };
@@ -43,7 +44,7 @@ use std::time::Instant;
 pub enum Search {
     /// Every M × covariance × reg_covar.
     Grid,
-    /// M sweep on full covariance with the middle reg_covar, then the best `refine` values of M
+    /// M sweep on full covariance with the middle reg_covar (on each feature set), then the best `refine` values of M
     /// over the whole covariance × reg_covar grid.
     Staged {
         /// How many values of M to refine.
@@ -70,6 +71,8 @@ pub struct TrainConfig {
     /// Skip the mixture search and use this configuration (the filter is still chosen by CV
     /// when possible).
     pub fixed: Option<MixtureConfig>,
+    /// Feature sets of the sweep (ignored with `fixed`, which names its own).
+    pub feature_sets: Vec<FeatureSet>,
     /// Covariance types of the sweep.
     pub covariances: Vec<Covariance>,
     /// `reg_covar` values of the sweep (standardised units).
@@ -113,6 +116,7 @@ impl Default for TrainConfig {
         TrainConfig {
             m_max: 20,
             fixed: None,
+            feature_sets: FeatureSet::ALL.to_vec(),
             covariances: vec![Covariance::Full, Covariance::Diag],
             reg_grid: vec![1e-6, 1e-4, 1e-3],
             search: Search::Staged { refine: 3 },
@@ -156,6 +160,16 @@ impl TrainConfig {
             if !(f.reg_covar.is_finite() && f.reg_covar >= 0.0) {
                 return bad("fixed.reg_covar", f.reg_covar.to_string(), "finite ≥ 0");
             }
+        }
+        let mut sets = self.feature_sets.clone();
+        sets.sort();
+        sets.dedup();
+        if self.feature_sets.is_empty() || sets.len() != self.feature_sets.len() {
+            return bad(
+                "feature_sets",
+                format!("{:?}", self.feature_sets),
+                "at least one of wrench, axis-invariant, each once",
+            );
         }
         if self.covariances.is_empty() {
             return bad("covariances", "[]".into(), "at least one of full, diag");
@@ -358,7 +372,9 @@ struct CvContext<'a> {
     train: &'a [Prepared],
     val: &'a [Prepared],
     folds: Vec<cv::Fold>,
-    fold_data: Vec<FitData>,
+    /// Per feature set (in `feature_sets` order), per fold.
+    fold_data: Vec<Vec<FitData>>,
+    feature_sets: Vec<FeatureSet>,
     cfg: &'a TrainConfig,
     rate: f64,
 }
@@ -371,6 +387,17 @@ struct Scored {
 }
 
 impl CvContext<'_> {
+    /// Fold `f`'s fit data on `features` (always one of `feature_sets`: the configurations
+    /// scored are built from them).
+    fn data(&self, features: FeatureSet, f: usize) -> &FitData {
+        let i = self
+            .feature_sets
+            .iter()
+            .position(|&s| s == features)
+            .unwrap_or(0);
+        &self.fold_data[i][f]
+    }
+
     fn scored_run(&self, r: RunRef) -> &Prepared {
         match r {
             RunRef::Train(i) => &self.train[i],
@@ -404,7 +431,8 @@ impl CvContext<'_> {
             .par_iter()
             .map(|&(c, f, k)| {
                 let t0 = Instant::now();
-                let r = fit_phase(&self.fold_data[f], k, &configs[c], &em, &self.phases[k]);
+                let data = self.data(configs[c].features, f);
+                let r = fit_phase(data, k, &configs[c], &em, &self.phases[k]);
                 tick();
                 (r, t0.elapsed().as_secs_f64())
             })
@@ -425,7 +453,7 @@ impl CvContext<'_> {
                         Err(e) => return Err(e.to_string()),
                     }
                 }
-                let data = &self.fold_data[f];
+                let data = self.data(configs[c].features, f);
                 let bank = Bank {
                     scaling: data.scaling.clone(),
                     mixtures,
@@ -510,7 +538,7 @@ impl CvContext<'_> {
     /// The whole filter grid (stage cap × leak mode × leak × tempering, cap-major, so cheaper
     /// filters win ties) on the held-out scores of one configuration's fold mixtures `fits`
     /// (fold-major, as [`Scored::fits`]). Returns the rows in grid order.
-    fn filter_search(&self, fits: &[Gmm]) -> Vec<FilterRow> {
+    fn filter_search(&self, features: FeatureSet, fits: &[Gmm]) -> Vec<FilterRow> {
         let n = self.phases.len();
         let nf = self.folds.len();
         let scored: Vec<(usize, &Prepared, crate::bank::Scores)> = (0..nf)
@@ -518,7 +546,7 @@ impl CvContext<'_> {
             .collect::<Vec<_>>()
             .into_par_iter()
             .map(|(f, r)| {
-                let data = &self.fold_data[f];
+                let data = self.data(features, f);
                 let bank = Bank {
                     scaling: data.scaling.clone(),
                     mixtures: fits[f * n..(f + 1) * n].to_vec(),
@@ -540,7 +568,8 @@ impl CvContext<'_> {
             .map(|&(stage_cap, leak_mode, leak, tempering)| {
                 let mut c = Confusion::new(self.phases);
                 for (f, run, scores) in &scored {
-                    let p = fold_filter(&self.fold_data[*f], stage_cap, leak_mode, leak, tempering);
+                    let data = self.data(features, *f);
+                    let p = fold_filter(data, stage_cap, leak_mode, leak, tempering);
                     c.merge(&confusion(
                         self.phases,
                         &run.labels,
@@ -620,7 +649,8 @@ fn priors(kind: PriorKind, fractions: &[f64]) -> Vec<f64> {
     }
 }
 
-/// The selection key: better score first, then smaller M, full before diag, smaller reg.
+/// The selection key: better score first, then smaller M, full before diag, the wrench before
+/// its invariants, smaller reg.
 fn better(a: &CvRow, b: &CvRow, by: SelectBy) -> bool {
     let score = |r: &CvRow| match by {
         SelectBy::Raw => r.cv_csr,
@@ -633,8 +663,16 @@ fn better(a: &CvRow, b: &CvRow, by: SelectBy) -> bool {
             if (x - y).abs() > 1e-12 {
                 return x > y;
             }
-            let ka = (a.config.n_components, a.config.covariance);
-            let kb = (b.config.n_components, b.config.covariance);
+            let ka = (
+                a.config.n_components,
+                a.config.covariance,
+                a.config.features,
+            );
+            let kb = (
+                b.config.n_components,
+                b.config.covariance,
+                b.config.features,
+            );
             if ka != kb {
                 return ka < kb;
             }
@@ -743,11 +781,20 @@ fn train_inner(
                         .collect(),
                 });
             }
-            let fold_data: Vec<FitData> = folds
+            let feature_sets = match cfg.fixed {
+                Some(f) => vec![f.features],
+                None => cfg.feature_sets.clone(),
+            };
+            let fold_data: Vec<Vec<FitData>> = feature_sets
                 .iter()
-                .map(|f| {
-                    let refs: Vec<&Prepared> = f.fit.iter().map(|&i| &train[i]).collect();
-                    FitData::new(&refs, n, cfg.tare_s, cfg.max_fit_samples)
+                .map(|&features| {
+                    folds
+                        .iter()
+                        .map(|f| {
+                            let refs: Vec<&Prepared> = f.fit.iter().map(|&i| &train[i]).collect();
+                            FitData::new(&refs, n, cfg.tare_s, features, cfg.max_fit_samples)
+                        })
+                        .collect::<Result<Vec<_>, _>>()
                 })
                 .collect::<Result<_, _>>()?;
             let ctx = CvContext {
@@ -756,6 +803,7 @@ fn train_inner(
                 val: &val,
                 folds,
                 fold_data,
+                feature_sets,
                 cfg,
                 rate,
             };
@@ -763,7 +811,12 @@ fn train_inner(
             let mut scored: Vec<Scored> = Vec::new();
             let stage1: Vec<MixtureConfig> = match (cfg.fixed, cfg.search) {
                 (Some(f), _) => vec![f],
-                (None, Search::Grid) => full_grid(cfg, 1..=cfg.m_max),
+                (None, Search::Grid) => full_grid(
+                    cfg,
+                    cfg.feature_sets
+                        .iter()
+                        .flat_map(|&f| (1..=cfg.m_max).map(move |m| (f, m))),
+                ),
                 (None, Search::Staged { .. }) => {
                     let reg = cfg.reg_grid[cfg.reg_grid.len() / 2];
                     let cov = if cfg.covariances.contains(&Covariance::Full) {
@@ -771,11 +824,15 @@ fn train_inner(
                     } else {
                         cfg.covariances[0]
                     };
-                    (1..=cfg.m_max)
-                        .map(|m| MixtureConfig {
-                            n_components: m,
-                            covariance: cov,
-                            reg_covar: reg,
+                    cfg.feature_sets
+                        .iter()
+                        .flat_map(|&features| {
+                            (1..=cfg.m_max).map(move |m| MixtureConfig {
+                                n_components: m,
+                                covariance: cov,
+                                reg_covar: reg,
+                                features,
+                            })
                         })
                         .collect()
                 }
@@ -794,11 +851,19 @@ fn train_inner(
                         std::cmp::Ordering::Equal
                     }
                 });
-                let ms: Vec<usize> = order
+                // The best `refine` values of M of each feature set: every set gets the same
+                // refinement, so the comparison between sets is not decided by stage 1 alone.
+                let ms: Vec<(FeatureSet, usize)> = ctx
+                    .feature_sets
                     .iter()
-                    .filter(|&&i| scored[i].row.error.is_none())
-                    .take(refine)
-                    .map(|&i| scored[i].row.config.n_components)
+                    .flat_map(|&f| {
+                        order
+                            .iter()
+                            .map(|&i| &scored[i].row)
+                            .filter(move |r| r.error.is_none() && r.config.features == f)
+                            .take(refine)
+                            .map(|r| (r.config.features, r.config.n_components))
+                    })
                     .collect();
                 let stage2: Vec<MixtureConfig> = full_grid(cfg, ms.iter().copied())
                     .into_iter()
@@ -819,7 +884,7 @@ fn train_inner(
                     first: b.row.error.clone().unwrap_or_default(),
                 });
             }
-            filter_table = ctx.filter_search(&b.fits);
+            filter_table = ctx.filter_search(b.row.config.features, &b.fits);
             let csrs: Vec<f64> = filter_table.iter().map(|r| r.cv_csr_filtered).collect();
             let fb = &filter_table[best_index(&csrs)];
             let _ = ctx.rate;
@@ -838,7 +903,7 @@ fn train_inner(
     // Final fit on every training run.
     let t_final = Instant::now();
     let refs: Vec<&Prepared> = train.iter().collect();
-    let data = FitData::new(&refs, n, cfg.tare_s, cfg.max_fit_samples)?;
+    let data = FitData::new(&refs, n, cfg.tare_s, selected.features, cfg.max_fit_samples)?;
     total.fetch_add(n, Ordering::Relaxed);
     let em = cfg.em();
     let mixtures: Vec<Gmm> = (0..n)
@@ -899,15 +964,20 @@ fn train_inner(
     Ok((model, report))
 }
 
-fn full_grid(cfg: &TrainConfig, ms: impl IntoIterator<Item = usize>) -> Vec<MixtureConfig> {
+/// Every covariance type × `reg_covar` for each (feature set, M).
+fn full_grid(
+    cfg: &TrainConfig,
+    ms: impl IntoIterator<Item = (FeatureSet, usize)>,
+) -> Vec<MixtureConfig> {
     let mut out = Vec::new();
-    for m in ms {
+    for (features, m) in ms {
         for &covariance in &cfg.covariances {
             for &reg_covar in &cfg.reg_grid {
                 out.push(MixtureConfig {
                     n_components: m,
                     covariance,
                     reg_covar,
+                    features,
                 });
             }
         }
@@ -923,7 +993,13 @@ pub(crate) fn fit_bank(
     runs: &[&Prepared],
     mix: &MixtureConfig,
 ) -> Result<(Bank, FitData), ClassifierError> {
-    let data = FitData::new(runs, phases.len(), cfg.tare_s, cfg.max_fit_samples)?;
+    let data = FitData::new(
+        runs,
+        phases.len(),
+        cfg.tare_s,
+        mix.features,
+        cfg.max_fit_samples,
+    )?;
     let em = cfg.em();
     let mixtures: Vec<Gmm> = (0..phases.len())
         .into_par_iter()

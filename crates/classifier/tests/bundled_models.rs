@@ -16,7 +16,7 @@ fn load(material: &str) -> Model {
 #[test]
 fn bundled_models_score_on_their_held_out_run() {
     // Floors a little under the figures in docs/benchmarks.md (classifier section) (run 04 alone).
-    for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.93), ("shore30", 0.68, 0.69)] {
+    for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.93), ("shore30", 0.66, 0.75)] {
         let model = load(material);
         assert_eq!(model.n_phases(), 5);
         let report = model.provenance().report.as_ref().unwrap();

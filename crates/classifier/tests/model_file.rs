@@ -87,6 +87,14 @@ fn bad_files_are_rejected_with_the_place() {
             "field `phases[1]`",
         ),
         (edit(|v| v["dim"] = 7.into()), "field `dim`"),
+        (
+            edit(|v| v["scaling"]["features"] = "axis-invariant".into()),
+            "field `scaling.features`: is axis-invariant, but config.features is wrench",
+        ),
+        (
+            edit(|v| v["config"]["features"] = "polar".into()),
+            "unknown variant `polar`",
+        ),
         (edit(|v| v["extra"] = 1.into()), "unknown field `extra`"),
         (
             edit(|v| v["mixtures"][1]["weights"][0] = (-0.5).into()),
@@ -99,6 +107,19 @@ fn bad_files_are_rejected_with_the_place() {
         let msg = err(&text);
         assert!(msg.contains(want), "wanted {want:?} in {msg:?}");
     }
+}
+
+#[test]
+fn files_from_before_the_feature_map_load_as_wrench_models() {
+    let m = model();
+    let old = edit(|v| {
+        v["scaling"].as_object_mut().unwrap().remove("features");
+        v["config"].as_object_mut().unwrap().remove("features");
+    });
+    let v: serde_json::Value = serde_json::from_str(&old).unwrap();
+    assert!(v["scaling"].get("features").is_none() && v["config"].get("features").is_none());
+    let back = Model::from_json(&old).unwrap();
+    assert_eq!(back.to_json(), m.to_json());
 }
 
 #[test]

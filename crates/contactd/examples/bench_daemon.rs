@@ -77,11 +77,11 @@ fn find_model(root: &Path) -> PathBuf {
         })
         .collect();
     let cfg = contactd_classifier::train::TrainConfig {
-        fixed: Some(contactd_classifier::MixtureConfig {
-            n_components: 3,
-            covariance: contactd_classifier::Covariance::Full,
-            reg_covar: 1e-4,
-        }),
+        fixed: Some(contactd_classifier::MixtureConfig::wrench(
+            3,
+            contactd_classifier::Covariance::Full,
+            1e-4,
+        )),
         leak_grid: vec![1e-3],
         tempering_grid: vec![0.1],
         max_fit_samples: 1500,

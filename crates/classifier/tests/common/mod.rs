@@ -2,7 +2,7 @@
 #![allow(dead_code, unreachable_pub)]
 
 use contactd_classifier::train::{Search, TrainConfig};
-use contactd_classifier::{Covariance, MixtureConfig};
+use contactd_classifier::{Covariance, FeatureSet, MixtureConfig};
 use contactd_recording::Run;
 use std::path::PathBuf;
 
@@ -39,10 +39,11 @@ pub fn thin(run: &Run, k: usize) -> Run {
     r
 }
 
-/// A quick configuration: small sweep, few EM iterations, thinned fitting data.
+/// A quick configuration: small sweep on the wrench, few EM iterations, thinned fitting data.
 pub fn quick() -> TrainConfig {
     TrainConfig {
         m_max: 3,
+        feature_sets: vec![FeatureSet::Wrench],
         covariances: vec![Covariance::Full],
         reg_grid: vec![1e-3],
         search: Search::Grid,
@@ -57,11 +58,26 @@ pub fn quick() -> TrainConfig {
 /// A fixed configuration (no mixture search, the filter still chosen by CV).
 pub fn fixed(m: usize) -> TrainConfig {
     TrainConfig {
-        fixed: Some(MixtureConfig {
-            n_components: m,
-            covariance: Covariance::Full,
-            reg_covar: 1e-3,
-        }),
+        fixed: Some(MixtureConfig::wrench(m, Covariance::Full, 1e-3)),
         ..quick()
     }
+}
+
+/// `run` with the lateral force and torque turned by `angle` rad about the tool z axis, as if
+/// the hole had been on another side of the peg.
+pub fn turned(run: &Run, angle: f64) -> Run {
+    let (s, c) = angle.sin_cos();
+    let mut r = run.clone();
+    for w in &mut r.wrench {
+        let [fx, fy, fz, tx, ty, tz] = *w;
+        *w = [
+            c * fx - s * fy,
+            s * fx + c * fy,
+            fz,
+            c * tx - s * ty,
+            s * tx + c * ty,
+            tz,
+        ];
+    }
+    r
 }

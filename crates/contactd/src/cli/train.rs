@@ -1,10 +1,10 @@
-//! `contactd train`: fit one mixture per phase, choosing the configuration (M, covariance,
-//! `reg_covar`) and the filter by leave-one-run-out cross-validation over the training runs
+//! `contactd train`: fit one mixture per phase, choosing the configuration (feature set, M,
+//! covariance, `reg_covar`) and the filter by leave-one-run-out cross-validation over the training runs
 //! (or on `--val` runs), and write the model (and optionally the full report).
 
 use anyhow::Context;
 use contactd_classifier::train::{Search, SelectBy, TrainConfig, train_with_progress};
-use contactd_classifier::{Covariance, MixtureConfig, PriorKind};
+use contactd_classifier::{Covariance, FeatureSet, MixtureConfig, PriorKind};
 use std::path::PathBuf;
 
 /// Arguments of `contactd train`.
@@ -34,10 +34,15 @@ pub struct Args {
     /// reg_covar with --m (standardised units).
     #[arg(long, requires = "m", default_value_t = 1e-4)]
     pub reg_covar: f64,
+    /// Feature sets cross-validation chooses from: `wrench` (the paper's 6-D wrench) and
+    /// `axis-invariant` (its six invariants under rotation about the tool z axis). With --m,
+    /// give exactly one.
+    #[arg(long, value_delimiter = ',', default_value = "wrench,axis-invariant")]
+    pub features: Vec<FeatureSet>,
     /// Search the whole M × covariance × reg grid instead of the staged search.
     #[arg(long)]
     pub grid: bool,
-    /// Staged search: how many of the best M values to refine over covariance × reg.
+    /// Staged search: how many of the best M values (per feature set) to refine over covariance × reg.
     #[arg(long, default_value_t = 3)]
     pub refine: usize,
     /// Select the mixture configuration by the filtered CV CSR instead of the raw one.
@@ -81,14 +86,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(contactd_recording::load_runs(&val_files).context("loading --val runs")?)
     };
     let fixed = match args.m {
-        Some(m) => Some(MixtureConfig {
-            n_components: m,
-            covariance: args
-                .covariance
-                .parse::<Covariance>()
-                .map_err(anyhow::Error::msg)?,
-            reg_covar: args.reg_covar,
-        }),
+        Some(m) => {
+            let features = match args.features[..] {
+                [f] => f,
+                _ if args.features == FeatureSet::ALL => FeatureSet::Wrench,
+                _ => anyhow::bail!("--m fixes the configuration: give one --features set"),
+            };
+            Some(MixtureConfig {
+                n_components: m,
+                covariance: args
+                    .covariance
+                    .parse::<Covariance>()
+                    .map_err(anyhow::Error::msg)?,
+                reg_covar: args.reg_covar,
+                features,
+            })
+        }
         None => None,
     };
     let cfg = TrainConfig {
@@ -112,6 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PriorKind::Equal
         },
         stage_cap_grid: args.stage_caps,
+        feature_sets: args.features,
         tare_s: args.tare,
         max_fit_samples: args.max_fit_samples,
         max_iter: args.max_iter,
@@ -168,12 +182,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             report.table.len()
         );
         println!(
-            "  {:<28} {:>10} {:>12} {:>9}",
+            "  {:<36} {:>10} {:>12} {:>9}",
             "config", "CV CSR", "CV filtered", "fit s"
         );
         for r in rows.iter().take(8) {
             println!(
-                "  {:<28} {:>10} {:>12} {:>9.2}",
+                "  {:<36} {:>10} {:>12} {:>9.2}",
                 r.config.to_string(),
                 pct(r.cv_csr),
                 pct(r.cv_csr_filtered),

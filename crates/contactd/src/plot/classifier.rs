@@ -6,24 +6,25 @@ use super::{Figure, draw_err, render};
 use anyhow::anyhow;
 use contactd_classifier::metrics::Confusion;
 use contactd_classifier::train::TrainReport;
-use contactd_classifier::{Covariance, MixtureConfig, Model, Output, classify_run};
+use contactd_classifier::{Covariance, FeatureSet, MixtureConfig, Model, Output, classify_run};
 use contactd_recording::Run;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// CSR-versus-M figure data: per M the best CV CSR (raw, filtered) over covariance and reg, and
-/// the fitting time of the full-covariance row.
+/// CSR-versus-M figure data: per feature set and M the best CV CSR (raw, filtered) over
+/// covariance and reg; the fitting time of the first full-covariance row per M.
 struct CsrVsM {
-    per_m: BTreeMap<usize, (f64, f64, f64)>,
+    curves: BTreeMap<FeatureSet, BTreeMap<usize, (f64, f64)>>,
+    time: BTreeMap<usize, f64>,
     paper: Vec<(usize, f64)>,
     selected: MixtureConfig,
 }
 
-/// CSR versus M (cross-validated, raw and filtered) and fitting time versus M; `paper_curve`
-/// (test CSR per M, from `contactd eval --baselines --json`) is drawn too when given, as the
-/// paper's optimistic view.
+/// CSR versus M (cross-validated, raw and filtered, one pair of curves per feature set) and
+/// fitting time versus M; `paper_curve` (test CSR per M, from `contactd eval --baselines
+/// --json`) is drawn too when given, as the paper's optimistic view.
 ///
 /// # Errors
 /// An empty table, or a drawing/IO failure.
@@ -32,31 +33,43 @@ pub fn csr_vs_m(
     paper_curve: Option<&[(usize, f64)]>,
     out: &Path,
 ) -> anyhow::Result<()> {
-    let mut per_m: BTreeMap<usize, (f64, f64, f64)> = BTreeMap::new();
+    let mut curves: BTreeMap<FeatureSet, BTreeMap<usize, (f64, f64)>> = BTreeMap::new();
+    let mut time = BTreeMap::new();
     for r in &report.table {
         let (Some(c), Some(cf)) = (r.cv_csr, r.cv_csr_filtered) else {
             continue;
         };
-        let e = per_m
+        let e = curves
+            .entry(r.config.features)
+            .or_default()
             .entry(r.config.n_components)
-            .or_insert((0.0, 0.0, f64::NAN));
+            .or_insert((0.0, 0.0));
         e.0 = e.0.max(c);
         e.1 = e.1.max(cf);
-        if r.config.covariance == Covariance::Full && (e.2.is_nan() || r.stage <= 1) {
-            e.2 = r.fit_time_s;
+        if r.config.covariance == Covariance::Full {
+            time.entry(r.config.n_components).or_insert(r.fit_time_s);
         }
     }
-    if per_m.is_empty() {
+    if curves.is_empty() {
         return Err(anyhow!("the training report has no scored configuration"));
     }
     render(
         &CsrVsM {
-            per_m,
+            curves,
+            time,
             paper: paper_curve.map(<[_]>::to_vec).unwrap_or_default(),
             selected: report.selected,
         },
         out,
     )
+}
+
+/// Raw and filtered colours of a feature set's curves.
+fn curve_colours(f: FeatureSet) -> (RGBColor, RGBColor) {
+    match f {
+        FeatureSet::Wrench => (BLUE, RED),
+        FeatureSet::AxisInvariant => (RGBColor(0, 150, 170), RGBColor(200, 0, 170)),
+    }
 }
 
 impl Figure for CsrVsM {
@@ -66,23 +79,23 @@ impl Figure for CsrVsM {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()> {
         let m_max = self
-            .per_m
-            .keys()
-            .copied()
+            .curves
+            .values()
+            .flat_map(|c| c.keys().copied())
             .chain(self.paper.iter().map(|p| p.0))
             .max()
             .unwrap_or(1);
         let lo = self
-            .per_m
+            .curves
             .values()
-            .flat_map(|v| [v.0, v.1])
+            .flat_map(|c| c.values().flat_map(|v| [v.0, v.1]))
             .chain(self.paper.iter().map(|p| p.1))
             .fold(1.0, f64::min);
         let lo = (100.0 * lo - 2.0).max(0.0).floor();
         let t_max = self
-            .per_m
+            .time
             .values()
-            .map(|v| v.2)
+            .copied()
             .filter(|t| t.is_finite())
             .fold(0.0, f64::max)
             .max(1e-3)
@@ -101,28 +114,28 @@ impl Figure for CsrVsM {
             .y_desc("CSR (%)")
             .draw()
             .map_err(draw_err)?;
-        let raw: Vec<(f64, f64)> = self
-            .per_m
-            .iter()
-            .map(|(m, v)| (*m as f64, 100.0 * v.0))
-            .collect();
-        let filt: Vec<(f64, f64)> = self
-            .per_m
-            .iter()
-            .map(|(m, v)| (*m as f64, 100.0 * v.1))
-            .collect();
-        ch.draw_series(LineSeries::new(raw.clone(), BLUE.stroke_width(2)))
-            .map_err(draw_err)?
-            .label("CV CSR, raw (training runs only)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-        ch.draw_series(raw.iter().map(|p| Circle::new(*p, 3, BLUE.filled())))
-            .map_err(draw_err)?;
-        ch.draw_series(LineSeries::new(filt.clone(), RED.stroke_width(2)))
-            .map_err(draw_err)?
-            .label("CV CSR, filtered")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
-        ch.draw_series(filt.iter().map(|p| Circle::new(*p, 3, RED.filled())))
-            .map_err(draw_err)?;
+        for (&features, per_m) in &self.curves {
+            let (c_raw, c_filt) = curve_colours(features);
+            for (filtered, colour) in [(false, c_raw), (true, c_filt)] {
+                let pts: Vec<(f64, f64)> = per_m
+                    .iter()
+                    .map(|(m, v)| (*m as f64, 100.0 * if filtered { v.1 } else { v.0 }))
+                    .collect();
+                let what = if filtered {
+                    "filtered"
+                } else {
+                    "raw (training runs only)"
+                };
+                ch.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
+                    .map_err(draw_err)?
+                    .label(format!("CV CSR, {what}, {features}"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    });
+                ch.draw_series(pts.iter().map(|p| Circle::new(*p, 3, colour.filled())))
+                    .map_err(draw_err)?;
+            }
+        }
         if !self.paper.is_empty() {
             let pts: Vec<(f64, f64)> = self
                 .paper
@@ -131,7 +144,7 @@ impl Figure for CsrVsM {
                 .collect();
             ch.draw_series(LineSeries::new(pts, BLACK.stroke_width(1)))
                 .map_err(draw_err)?
-                .label("test CSR (the paper's selection: optimistic)")
+                .label("test CSR, wrench (the paper's selection: optimistic)")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
         }
         let sel = self.selected.n_components as f64;
@@ -165,10 +178,10 @@ impl Figure for CsrVsM {
             .draw()
             .map_err(draw_err)?;
         let pts: Vec<(f64, f64)> = self
-            .per_m
+            .time
             .iter()
-            .filter(|(_, v)| v.2.is_finite())
-            .map(|(m, v)| (*m as f64, v.2))
+            .filter(|(_, t)| t.is_finite())
+            .map(|(m, t)| (*m as f64, *t))
             .collect();
         ct.draw_series(LineSeries::new(pts.clone(), BLACK.stroke_width(2)))
             .map_err(draw_err)?;
