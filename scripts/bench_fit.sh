@@ -86,6 +86,8 @@ print(f"worst per-phase difference: {worst[0]:+.4f} nat/sample at M = {worst[1][
 all_d = [pe["mean_log_likelihood"] - sk[(e["m"], pe["phase"])][0] for e in ours["sweep"] for pe in e["phases"]]
 print(f"median per-phase difference: {float(np.median(all_d)):+.4f} nat/sample; "
       f"{sum(d >= -0.01 for d in all_d)} of {len(all_d)} fits within 0.01 (or better)")
+print(f"largest |difference|: {max(abs(d) for d in all_d):.2e} nat/sample; "
+      f"same iteration count in {sum(pe['iterations'] == sk[(e['m'], pe['phase'])][1] for e in ours['sweep'] for pe in e['phases'])} of {len(all_d)} fits")
 # Identical in parallel and single-threaded runs (determinism).
 same = all(a["mean_log_likelihood"] == b["mean_log_likelihood"]
            for x, y in zip(ours["sweep"], ours_n["sweep"]) for a, b in zip(x["phases"], y["phases"]))

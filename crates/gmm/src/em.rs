@@ -4,14 +4,12 @@
 //! each iteration as one fused blocked pass ([`fused_iteration`]): the same E-step and M-step,
 //! formed from sufficient statistics about the E-step means.
 
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
 use crate::error::GmmError;
 use crate::kernels;
 use crate::linalg::{self, exp_nonpos};
 use crate::model::{Gmm, Standardization};
 use crate::params::{CovarianceType, GmmParams, Init, InitCovariance};
+use crate::random_state::RandomState;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// scikit-learn adds `10 * eps` to every `N_k` so empty components do not divide by zero.
@@ -471,8 +469,10 @@ pub(crate) fn run(prep: &Prepared, p: &GmmParams, restart: usize) -> Result<Run,
     let ex = prep.explicit.as_ref();
     let all_given = ex.is_some_and(|e| e.weights.is_some() && e.means.is_some() && e.cov.is_some());
     if !all_given {
-        let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
-        rng.set_stream(restart as u64);
+        let mut rng = RandomState::new(p.seed);
+        for _ in 0..restart {
+            rng.skip_kmeans_init(prep.k, kmeans_trials(prep.k));
+        }
         let labels = kmeans(prep, &mut rng);
         work.resp.iter_mut().for_each(|r| *r = 0.0);
         for (s, &l) in labels.iter().enumerate() {
@@ -919,9 +919,15 @@ fn reseed(prep: &Prepared, p: &GmmParams, work: &Work, st: &mut State, bad: &[us
     st.weights.iter_mut().for_each(|w| *w /= total);
 }
 
-/// k-means++ (greedy, `2 + ln k` local trials, as scikit-learn) then Lloyd's iterations
-/// (at most 300, stop on unchanged labels or centre shift below `1e-4 x` mean variance).
-fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
+/// Local trials per k-means++ centre (scikit-learn's `2 + int(log(k))`).
+fn kmeans_trials(k: usize) -> usize {
+    2 + (k as f64).ln() as usize
+}
+
+/// k-means++ (greedy, `2 + ln k` local trials, drawing what scikit-learn draws from numpy's
+/// `RandomState`) then Lloyd's iterations (at most 300, stop on unchanged labels or centre
+/// shift below `1e-4 x` mean variance).
+fn kmeans(prep: &Prepared, rng: &mut RandomState) -> Vec<u32> {
     let (n, d, k) = (prep.n, prep.d, prep.k);
     let xt = &prep.xt;
     let row = |s: usize, i: usize| xt[i * n + s];
@@ -934,12 +940,12 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
             .sum()
     };
     let mut centers = vec![0.0; k * d];
-    let first = rng.random_range(0..n);
+    let first = rng.choice_uniform(n);
     for i in 0..d {
         centers[i] = row(first, i);
     }
     let mut closest: Vec<f64> = (0..n).map(|s| sqdist(s, &centers[..d])).collect();
-    let trials = 2 + (k as f64).ln() as usize;
+    let trials = kmeans_trials(k);
     let mut cand_dist = vec![0.0; n];
     let mut best_dist = vec![0.0; n];
     let mut cum = vec![0.0; n];
@@ -952,7 +958,7 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
         let pot = acc;
         let mut best: Option<(f64, usize)> = None;
         for _ in 0..trials {
-            let r = rng.random::<f64>() * pot;
+            let r = rng.random_sample() * pot;
             let cand = cum.partition_point(|&v| v < r).min(n - 1);
             let ctr: Vec<f64> = (0..d).map(|i| row(cand, i)).collect();
             let p = kernels::min_dist(d, xt, n, &ctr, &closest, &mut cand_dist);
@@ -1037,7 +1043,8 @@ fn kmeans(prep: &Prepared, rng: &mut ChaCha8Rng) -> Vec<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::RngExt;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     fn max_rel(a: &[f64], b: &[f64]) -> f64 {
         let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));

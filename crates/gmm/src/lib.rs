@@ -12,8 +12,11 @@
 //!   `converged: false`, `reg_covar` is added to covariance diagonals, precision Cholesky factors
 //!   and the k-means initialisation follow `sklearn.mixture.GaussianMixture` (checked against
 //!   committed fixtures from scikit-learn 1.9 in `tests/sklearn_fixtures.rs`).
-//! - **Deterministic.** Randomness comes from a seeded `ChaCha8Rng` (restart `r` uses stream `r`);
-//!   the same inputs give the same model for any `threads` setting.
+//! - **Deterministic, and seeded like scikit-learn.** The k-means++ initialisation draws from
+//!   numpy's legacy `RandomState` (MT19937) exactly what scikit-learn draws, so `seed(s)` picks
+//!   the initial centres `random_state=s` picks (restart `r` continues the stream after
+//!   restarts `0..r`, as scikit-learn's `n_init` loop); the same inputs give the same model for
+//!   any `threads` setting.
 //! - **Numerically safe.** Log-domain E-step with log-sum-exp; a component that empties or whose
 //!   covariance stops being positive definite is reseeded once from the worst-explained samples,
 //!   and a second collapse is an error that suggests fewer components or more regularisation.
@@ -54,6 +57,7 @@ mod linalg;
 mod model;
 mod multi;
 mod params;
+mod random_state;
 mod scorer;
 
 pub use error::{GmmError, ModelError};

@@ -186,7 +186,8 @@ impl GmmParams {
         self.n_init = v;
         self
     }
-    /// Seed of the `ChaCha8Rng`; restart `r` uses stream `r` of it.
+    /// Seed, as scikit-learn's `random_state`: numpy's MT19937 stream, restart `r` continuing
+    /// it after restarts `0..r`.
     pub fn seed(mut self, v: u64) -> Self {
         self.seed = v;
         self

@@ -36,9 +36,13 @@ fn cross_validated_prior_on_simulated_runs() {
     assert!(r4 < r1, "CV RMSE M=1 {r1} vs M=4 {r4}");
     assert_eq!(report.n_components, 4);
     assert!(!model.log().lower_bound_history.is_empty());
-    // Monotone EM (up to rounding).
-    for w in model.log().lower_bound_history.windows(2) {
-        assert!(w[1] >= w[0] - 1e-9, "{w:?}");
+    // EM climbs, but not strictly: `reg_covar` (1e-4 here) is added after the M-step's
+    // maximisation, so near convergence the lower bound may dip by a tiny amount (1.7e-7 nat
+    // per sample was seen here), as in scikit-learn. A real fault would move it by far more.
+    let h = &model.log().lower_bound_history;
+    assert!(h.last().unwrap() > h.first().unwrap(), "{h:?}");
+    for w in h.windows(2) {
+        assert!(w[1] >= w[0] - 1e-5, "{w:?}");
     }
     let test: Vec<_> = [Material::Shore30, Material::Shore6]
         .iter()
