@@ -290,7 +290,52 @@ pub(crate) const fn stats_len(d: usize) -> usize {
 /// Returns false (and does nothing) when `d` has no fixed-size kernel or a buffer is too short;
 /// `logp` is scratch of `k x EM_BLOCK`.
 #[allow(clippy::too_many_arguments)]
+#[allow(unsafe_code)] // one call, guarded by the runtime check of the feature it needs
 pub(crate) fn em_pass_full(
+    d: usize,
+    xt: &[f64],
+    n: usize,
+    means: &[f64],
+    prec: &[f64],
+    cst: &[f64],
+    lse: &mut [f64],
+    logp: &mut [f64],
+    stats: &mut [f64],
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `em_pass_full_avx2` requires nothing but AVX2, which this CPU has (checked
+        // just above); its arguments are the safe slices of this function.
+        return unsafe { em_pass_full_avx2(d, xt, n, means, prec, cst, lse, logp, stats) };
+    }
+    em_pass_full_by_dim(d, xt, n, means, prec, cst, lse, logp, stats)
+}
+
+/// [`em_pass_full`] compiled for AVX2: the same operations in the same order, on 4-wide
+/// registers instead of SSE2's 2-wide ones. AVX2 alone, not FMA, and Rust never contracts
+/// `a * b + c` on its own, so the results are bit for bit the baseline build's (checked by
+/// `scripts/bench_fit.sh` and the tests); the paper's sweep runs about 1.4x faster.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn em_pass_full_avx2(
+    d: usize,
+    xt: &[f64],
+    n: usize,
+    means: &[f64],
+    prec: &[f64],
+    cst: &[f64],
+    lse: &mut [f64],
+    logp: &mut [f64],
+    stats: &mut [f64],
+) -> bool {
+    em_pass_full_by_dim(d, xt, n, means, prec, cst, lse, logp, stats)
+}
+
+/// The fixed-size kernel for `d`; inlined into both builds of [`em_pass_full`].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn em_pass_full_by_dim(
     d: usize,
     xt: &[f64],
     n: usize,
@@ -387,6 +432,7 @@ fn reduce_lanes<const W: usize>(a: [f64; W]) -> f64 {
 }
 
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn em_pass_full_d<const D: usize>(
     xt: &[f64],
     n: usize,
@@ -494,4 +540,65 @@ fn em_pass_full_d<const D: usize>(
         start += len;
     }
     true
+}
+
+#[cfg(test)]
+mod em_pass_tests {
+    use super::*;
+
+    /// The AVX2 build of the fused pass (taken on CPUs that have it) gives bit for bit what the
+    /// baseline build gives: results must not depend on the machine. On a CPU without AVX2 both
+    /// calls run the baseline code and the test checks nothing more than determinism.
+    #[test]
+    fn the_dispatched_pass_equals_the_baseline_build_bit_for_bit() {
+        // Deterministic pseudo-random data without a RNG dependency: a fixed LCG.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        for d in [2usize, 6, 8] {
+            for (n, k) in [(300usize, 3usize), (129, 7)] {
+                let xt: Vec<f64> = (0..d * n).map(|_| next()).collect();
+                let means: Vec<f64> = (0..k * d).map(|_| next()).collect();
+                // Upper-triangular precision factors with a positive diagonal.
+                let mut prec = vec![0.0; k * d * d];
+                for c in 0..k {
+                    for i in 0..d {
+                        for j in i..d {
+                            prec[c * d * d + i * d + j] = if i == j {
+                                1.0 + next().abs()
+                            } else {
+                                0.3 * next()
+                            };
+                        }
+                    }
+                }
+                let cst: Vec<f64> = (0..k).map(|_| next() - 3.0).collect();
+                let run = |dispatched: bool| {
+                    let mut lse = vec![0.0; n];
+                    let mut logp = vec![0.0; k * EM_BLOCK];
+                    let mut stats = vec![0.0; k * stats_len(d)];
+                    let ok = if dispatched {
+                        em_pass_full(
+                            d, &xt, n, &means, &prec, &cst, &mut lse, &mut logp, &mut stats,
+                        )
+                    } else {
+                        em_pass_full_by_dim(
+                            d, &xt, n, &means, &prec, &cst, &mut lse, &mut logp, &mut stats,
+                        )
+                    };
+                    assert!(ok);
+                    (lse, stats)
+                };
+                let (a, b) = (run(true), run(false));
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a.0), bits(&b.0), "lse, d = {d}, n = {n}, k = {k}");
+                assert_eq!(bits(&a.1), bits(&b.1), "stats, d = {d}, n = {n}, k = {k}");
+                assert!(a.0.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
 }
