@@ -32,7 +32,7 @@ fn model(runs: &[Run], m: usize) -> Model {
         max_fit_samples: 3000,
         ..TrainConfig::default()
     };
-    train(&cfg, &runs[..2], None).expect("training").0
+    train(&cfg, &runs[..3], None).expect("training").0
 }
 
 /// One component: weight, mean, inverse covariance, normaliser.
