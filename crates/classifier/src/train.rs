@@ -1,18 +1,20 @@
 //! Training: the phase bank, DSM selection by cross-validation, and the filter parameters.
 //!
 //! Selection (the paper's "distribution similarity measure", done honestly): every candidate
-//! mixture configuration (feature set, M, covariance type, `reg_covar`) is scored by its classification
-//! success rate (CSR) under leave-one-run-out cross-validation over the training runs, or on
-//! explicit validation runs. Each fold fits its scaling, mixtures and phase durations on its own
-//! fitting runs only; test runs are not an argument here at all. For each configuration and
-//! fold the held-out log-likelihoods are computed once, and the geometric filter grid (leak ×
-//! tempering) is scored on them. The best configuration wins (ties → smaller M, then full before
-//! diag, then the wrench before its axis invariants, then smaller `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage
-//! cap × leak mode × leak × tempering, duration chains from each fold's own runs) is scored on
-//! their held-out log-likelihoods, so the filter parameters come from the same cross-validation.
+//! mixture configuration (feature set, M, covariance type, `reg_covar`) is scored by its
+//! classification success rate (CSR) under leave-one-run-out cross-validation over the training
+//! runs, or on explicit validation runs. Each fold fits its scaling, mixtures and phase durations
+//! on its own fitting runs only; test runs are not an argument here at all. For each
+//! configuration and fold the held-out log-likelihoods are computed once, and the geometric
+//! filter grid (leak × tempering) is scored on them. The best configuration wins (ties → smaller
+//! M, then full before diag, then the wrench before its axis invariants, then smaller
+//! `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage cap × leak mode ×
+//! leak × tempering, duration chains from each fold's own runs) is scored on their held-out
+//! log-likelihoods, so the filter parameters come from the same cross-validation.
 //! The whole table goes into the report. The final mixtures are then fitted on all training runs.
 //!
-//! Search ([`Search`]): `Grid` scores every M = 1..=m_max × covariance × `reg_covar`.
+//! Search ([`Search`]): `Grid` scores every feature set × M = 1..=m_max × covariance ×
+//! `reg_covar`.
 //! `Staged` (the default, to keep 2-core training fast) first sweeps M = 1..=m_max with full
 //! covariance and the middle `reg_covar` on every feature set, then refines the best `refine`
 //! values of M of each feature set over every covariance type and `reg_covar`.
@@ -44,8 +46,8 @@ use std::time::Instant;
 pub enum Search {
     /// Every M × covariance × reg_covar.
     Grid,
-    /// M sweep on full covariance with the middle reg_covar (on each feature set), then the best `refine` values of M
-    /// over the whole covariance × reg_covar grid.
+    /// M sweep on full covariance with the middle reg_covar on each feature set, then the best
+    /// `refine` values of M of each set over the whole covariance × reg_covar grid.
     Staged {
         /// How many values of M to refine.
         refine: usize,

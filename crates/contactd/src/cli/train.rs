@@ -42,7 +42,8 @@ pub struct Args {
     /// Search the whole M × covariance × reg grid instead of the staged search.
     #[arg(long)]
     pub grid: bool,
-    /// Staged search: how many of the best M values (per feature set) to refine over covariance × reg.
+    /// Staged search: how many of the best M values of each feature set to refine over
+    /// covariance × reg.
     #[arg(long, default_value_t = 3)]
     pub refine: usize,
     /// Select the mixture configuration by the filtered CV CSR instead of the raw one.
