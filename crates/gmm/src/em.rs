@@ -755,17 +755,17 @@ fn fused_iteration(
     for c in 0..k {
         work.cst[c] = st.weights[c].ln() - 0.5 * d as f64 * LN_2PI + st.log_det[c];
     }
-    if !kernels::em_pass_full(
-        d,
-        &prep.xt,
+    let pass = kernels::EmPass {
+        xt: &prep.xt,
         n,
-        &st.means,
-        &st.prec,
-        &work.cst,
-        &mut work.lse,
-        &mut work.logp,
-        &mut work.stats,
-    ) {
+        means: &st.means,
+        prec: &st.prec,
+        cst: &work.cst,
+        lse: &mut work.lse,
+        logp: &mut work.logp,
+        stats: &mut work.stats,
+    };
+    if !kernels::em_pass_full(d, pass) {
         return None;
     }
     let lower_bound = linalg::sum(&work.lse) / n as f64;

@@ -289,26 +289,34 @@ pub(crate) const fn stats_len(d: usize) -> usize {
 ///
 /// Returns false (and does nothing) when `d` has no fixed-size kernel or a buffer is too short;
 /// `logp` is scratch of `k x EM_BLOCK`.
-#[allow(clippy::too_many_arguments)]
 #[allow(unsafe_code)] // one call, guarded by the runtime check of the feature it needs
-pub(crate) fn em_pass_full(
-    d: usize,
-    xt: &[f64],
-    n: usize,
-    means: &[f64],
-    prec: &[f64],
-    cst: &[f64],
-    lse: &mut [f64],
-    logp: &mut [f64],
-    stats: &mut [f64],
-) -> bool {
+pub(crate) fn em_pass_full(d: usize, pass: EmPass<'_>) -> bool {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: `em_pass_full_avx2` requires nothing but AVX2, which this CPU has (checked
-        // just above); its arguments are the safe slices of this function.
-        return unsafe { em_pass_full_avx2(d, xt, n, means, prec, cst, lse, logp, stats) };
+        // just above); its arguments are safe slices.
+        return unsafe { em_pass_full_avx2(d, pass) };
     }
-    em_pass_full_by_dim(d, xt, n, means, prec, cst, lse, logp, stats)
+    em_pass_full_by_dim(d, pass)
+}
+
+/// The data and buffers of one [`em_pass_full`].
+pub(crate) struct EmPass<'a> {
+    /// `d` columns of `n` samples.
+    pub(crate) xt: &'a [f64],
+    pub(crate) n: usize,
+    /// `k x d` means.
+    pub(crate) means: &'a [f64],
+    /// `k` upper precision factors, `d x d` each.
+    pub(crate) prec: &'a [f64],
+    /// Per component `ln w - d/2 ln 2 pi + ln det U`.
+    pub(crate) cst: &'a [f64],
+    /// Per-sample log-sum-exp (out).
+    pub(crate) lse: &'a mut [f64],
+    /// Scratch, `k x EM_BLOCK`.
+    pub(crate) logp: &'a mut [f64],
+    /// `k x stats_len(d)` sufficient statistics (out).
+    pub(crate) stats: &'a mut [f64],
 }
 
 /// [`em_pass_full`] compiled for AVX2: the same operations in the same order, on 4-wide
@@ -317,35 +325,23 @@ pub(crate) fn em_pass_full(
 /// `scripts/bench_fit.sh` and the tests); the paper's sweep runs about 1.4x faster.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn em_pass_full_avx2(
-    d: usize,
-    xt: &[f64],
-    n: usize,
-    means: &[f64],
-    prec: &[f64],
-    cst: &[f64],
-    lse: &mut [f64],
-    logp: &mut [f64],
-    stats: &mut [f64],
-) -> bool {
-    em_pass_full_by_dim(d, xt, n, means, prec, cst, lse, logp, stats)
+fn em_pass_full_avx2(d: usize, pass: EmPass<'_>) -> bool {
+    em_pass_full_by_dim(d, pass)
 }
 
 /// The fixed-size kernel for `d`; inlined into both builds of [`em_pass_full`].
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn em_pass_full_by_dim(
-    d: usize,
-    xt: &[f64],
-    n: usize,
-    means: &[f64],
-    prec: &[f64],
-    cst: &[f64],
-    lse: &mut [f64],
-    logp: &mut [f64],
-    stats: &mut [f64],
-) -> bool {
+fn em_pass_full_by_dim(d: usize, pass: EmPass<'_>) -> bool {
+    let EmPass {
+        xt,
+        n,
+        means,
+        prec,
+        cst,
+        lse,
+        logp,
+        stats,
+    } = pass;
     match d {
         1 => em_pass_full_d::<1>(xt, n, means, prec, cst, lse, logp, stats),
         2 => em_pass_full_d::<2>(xt, n, means, prec, cst, lse, logp, stats),
@@ -581,14 +577,20 @@ mod em_pass_tests {
                     let mut lse = vec![0.0; n];
                     let mut logp = vec![0.0; k * EM_BLOCK];
                     let mut stats = vec![0.0; k * stats_len(d)];
+                    let pass = EmPass {
+                        xt: &xt,
+                        n,
+                        means: &means,
+                        prec: &prec,
+                        cst: &cst,
+                        lse: &mut lse,
+                        logp: &mut logp,
+                        stats: &mut stats,
+                    };
                     let ok = if dispatched {
-                        em_pass_full(
-                            d, &xt, n, &means, &prec, &cst, &mut lse, &mut logp, &mut stats,
-                        )
+                        em_pass_full(d, pass)
                     } else {
-                        em_pass_full_by_dim(
-                            d, &xt, n, &means, &prec, &cst, &mut lse, &mut logp, &mut stats,
-                        )
+                        em_pass_full_by_dim(d, pass)
                     };
                     assert!(ok);
                     (lse, stats)
