@@ -49,14 +49,6 @@ impl FeatureSet {
             ];
         }
     }
-
-    /// Channel names, for plots and reports.
-    pub fn channels(self) -> [&'static str; DIM] {
-        match self {
-            FeatureSet::Wrench => ["fx", "fy", "fz", "tx", "ty", "tz"],
-            FeatureSet::AxisInvariant => ["|f_xy|", "fz", "|t_xy|", "tz", "f·t", "f×t"],
-        }
-    }
 }
 
 impl std::fmt::Display for FeatureSet {

@@ -811,14 +811,14 @@ fn train_inner(
             };
             let nf = ctx.folds.len();
             let mut scored: Vec<Scored> = Vec::new();
+            // Every (feature set, M) of the sweep.
+            let sweep = ctx
+                .feature_sets
+                .iter()
+                .flat_map(|&f| (1..=cfg.m_max).map(move |m| (f, m)));
             let stage1: Vec<MixtureConfig> = match (cfg.fixed, cfg.search) {
                 (Some(f), _) => vec![f],
-                (None, Search::Grid) => full_grid(
-                    cfg,
-                    cfg.feature_sets
-                        .iter()
-                        .flat_map(|&f| (1..=cfg.m_max).map(move |m| (f, m))),
-                ),
+                (None, Search::Grid) => full_grid(cfg, sweep),
                 (None, Search::Staged { .. }) => {
                     let reg = cfg.reg_grid[cfg.reg_grid.len() / 2];
                     let cov = if cfg.covariances.contains(&Covariance::Full) {
@@ -826,15 +826,12 @@ fn train_inner(
                     } else {
                         cfg.covariances[0]
                     };
-                    cfg.feature_sets
-                        .iter()
-                        .flat_map(|&features| {
-                            (1..=cfg.m_max).map(move |m| MixtureConfig {
-                                n_components: m,
-                                covariance: cov,
-                                reg_covar: reg,
-                                features,
-                            })
+                    sweep
+                        .map(|(features, m)| MixtureConfig {
+                            n_components: m,
+                            covariance: cov,
+                            reg_covar: reg,
+                            features,
                         })
                         .collect()
                 }

@@ -35,9 +35,9 @@ pub struct Args {
     #[arg(long, requires = "m", default_value_t = 1e-4)]
     pub reg_covar: f64,
     /// Feature sets cross-validation chooses from: `wrench` (the paper's 6-D wrench) and
-    /// `axis-invariant` (its six invariants under rotation about the tool z axis). With --m,
-    /// give exactly one.
-    #[arg(long, value_delimiter = ',', default_value = "wrench,axis-invariant")]
+    /// `axis-invariant` (its six invariants under rotation about the tool z axis); default
+    /// both. With --m, at most one (default wrench).
+    #[arg(long, value_delimiter = ',')]
     pub features: Vec<FeatureSet>,
     /// Search the whole M × covariance × reg grid instead of the staged search.
     #[arg(long)]
@@ -89,8 +89,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let fixed = match args.m {
         Some(m) => {
             let features = match args.features[..] {
+                [] => FeatureSet::Wrench,
                 [f] => f,
-                _ if args.features == FeatureSet::ALL => FeatureSet::Wrench,
                 _ => anyhow::bail!("--m fixes the configuration: give one --features set"),
             };
             Some(MixtureConfig {
@@ -126,7 +126,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PriorKind::Equal
         },
         stage_cap_grid: args.stage_caps,
-        feature_sets: args.features,
+        feature_sets: if args.features.is_empty() {
+            FeatureSet::ALL.to_vec()
+        } else {
+            args.features
+        },
         tare_s: args.tare,
         max_fit_samples: args.max_fit_samples,
         max_iter: args.max_iter,
