@@ -433,6 +433,7 @@ impl ForwardFilter {
     /// predicted mass of each phase. The masses follow from the phase beliefs without summing
     /// the stages: a phase keeps its mass except what its last stage passes on, and gains what
     /// the previous phase's last stage passes on.
+    #[inline(always)]
     fn predict(&mut self) -> [f64; MAX_PHASES] {
         let n = self.n;
         // Per phase: the share that stays in the chain, and the leak flowing into its first
@@ -461,9 +462,11 @@ impl ForwardFilter {
             let len = src.len();
             // `carry` already carries the previous phase's keep factor (its row of `A`).
             dst[0] = flush(k_stay * src[0] + carry + inflow[j]);
-            // Plain zipped slices and a compare-and-select, so the loop vectorises.
-            for ((d, &here), &before) in dst[1..].iter_mut().zip(&src[1..]).zip(&src[..len - 1]) {
-                *d = flush(k_stay * here + k_go * before);
+            // Equal-length slices and a compare-and-select, so the loop vectorises (an index
+            // loop, not zipped iterators: see `OnlineClassifier::step_portable`).
+            let (dst, here, before) = (&mut dst[1..], &src[1..], &src[..len - 1]);
+            for s in 0..dst.len() {
+                dst[s] = flush(k_stay * here[s] + k_go * before[s]);
             }
             let leaving = src[len - 1] * self.scale[j] * go;
             mass[j] = flush(keep[j] * (self.belief[j] - leaving) + carry + inflow[j]);
@@ -476,6 +479,7 @@ impl ForwardFilter {
     /// filtered posterior per phase into `out[..n]`. Non-finite log-likelihoods count as `-inf`.
     /// If no phase has a finite log-likelihood the state is left untouched and `false` is
     /// returned.
+    #[inline(always)] // into both builds of `OnlineClassifier::step`
     pub fn step(&mut self, log_lik: &[f64], out: &mut [f64]) -> bool {
         let n = self.n;
         if log_lik.len() < n || out.len() < n {
@@ -513,8 +517,9 @@ impl ForwardFilter {
             }
         }
         let mut emis = [0.0; MAX_PHASES];
-        for (e, x) in emis.chunks_exact_mut(4).zip(shifted.chunks_exact(4)) {
-            e.copy_from_slice(&contactd_gmm::exp_nonpos4([x[0], x[1], x[2], x[3]]));
+        for c in (0..MAX_PHASES).step_by(4) {
+            let x = &shifted[c..c + 4];
+            emis[c..c + 4].copy_from_slice(&contactd_gmm::exp_nonpos4([x[0], x[1], x[2], x[3]]));
         }
         let mut z = 0.0;
         for j in 0..n {

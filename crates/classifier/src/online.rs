@@ -91,7 +91,32 @@ impl OnlineClassifier {
     }
 
     /// Classifies one sample (natural order fx fy fz tx ty tz, N and N m) into `out`.
+    #[allow(unsafe_code)] // one call, guarded by the runtime check of the feature it needs
     pub fn step(&mut self, wrench: &[f64; 6], out: &mut Output) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `step_avx2` requires nothing but AVX2, which this CPU has (checked just
+            // above); its arguments are references.
+            return unsafe { self.step_avx2(wrench, out) };
+        }
+        self.step_portable(wrench, out);
+    }
+
+    /// [`OnlineClassifier::step`] compiled for AVX2: the same operations in the same order on
+    /// 4-wide registers. AVX2 alone, not FMA, and Rust never contracts `a * b + c`, so the
+    /// outputs are bit for bit the baseline build's (test `avx2_build_matches_baseline`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2(&mut self, wrench: &[f64; 6], out: &mut Output) {
+        self.step_portable(wrench, out);
+    }
+
+    /// The body of [`OnlineClassifier::step`]; inlined, with everything it calls, into both
+    /// builds. Hence index loops rather than zipped iterators or `array::from_fn` here and in
+    /// its callees: those are small functions the inliner may leave out of line, and the AVX2
+    /// build would then run them in the baseline build.
+    #[inline(always)]
+    fn step_portable(&mut self, wrench: &[f64; 6], out: &mut Output) {
         let n = self.n;
         out.n_phases = n as u8;
         if !is_finite(wrench) {
@@ -132,9 +157,15 @@ impl OnlineClassifier {
         // Four exponentials per call (MAX_PHASES = 8: at most two calls); phases beyond `n`
         // are -inf and give 0.
         let mut z = 0.0;
-        for (post, lp) in out.posterior.chunks_exact_mut(4).zip(lp.chunks_exact(4)) {
-            let e = contactd_gmm::exp_nonpos4([lp[0] - max, lp[1] - max, lp[2] - max, lp[3] - max]);
-            post.copy_from_slice(&e);
+        // (Index loops, not zipped iterators: see `step_portable`.)
+        for c in (0..MAX_PHASES).step_by(4) {
+            let e = contactd_gmm::exp_nonpos4([
+                lp[c] - max,
+                lp[c + 1] - max,
+                lp[c + 2] - max,
+                lp[c + 3] - max,
+            ]);
+            out.posterior[c..c + 4].copy_from_slice(&e);
             z += (e[0] + e[1]) + (e[2] + e[3]);
         }
         let inv = 1.0 / z;
@@ -173,7 +204,7 @@ impl OnlineClassifier {
 
 /// Index of the largest value (first index wins ties) and the largest of the others, or
 /// `floor` when there is none above it.
-#[inline]
+#[inline(always)]
 fn best_and_second(v: &[f64], floor: f64) -> (usize, f64) {
     let mut best = 0;
     for k in 1..v.len() {
@@ -191,7 +222,7 @@ fn best_and_second(v: &[f64], floor: f64) -> (usize, f64) {
 }
 
 /// Index of the largest value and its lead over the second largest (first index wins ties).
-#[inline]
+#[inline(always)]
 fn best_two(v: &[f64]) -> (usize, f64) {
     let (best, second) = best_and_second(v, f64::NEG_INFINITY);
     let m = v[best] - second;
@@ -200,7 +231,7 @@ fn best_two(v: &[f64]) -> (usize, f64) {
 
 /// [`best_two`] of `ln v` for probabilities `v`: the margin is `ln(v_best / v_second)`, one
 /// logarithm per sample instead of one per phase (0 plays the role of ln 0 = -inf).
-#[inline]
+#[inline(always)]
 fn best_two_of_ln(v: &[f64]) -> (usize, f64) {
     let (best, second) = best_and_second(v, 0.0);
     let m = (v[best] / second).ln();
@@ -223,7 +254,54 @@ pub fn classify_run(model: &Model, run: &Run) -> Vec<Output> {
 
 #[cfg(test)]
 mod tests {
-    use super::best_two;
+    use super::*;
+
+    fn bits(o: &Output) -> Vec<u64> {
+        let mut v = vec![
+            o.n_phases as u64,
+            o.decision as u64,
+            o.decision_filtered as u64,
+        ];
+        v.push(o.valid as u64);
+        v.extend(o.log_likelihood.iter().map(|x| x.to_bits()));
+        v.extend(o.posterior.iter().map(|x| x.to_bits()));
+        v.extend(o.posterior_filtered.iter().map(|x| x.to_bits()));
+        v.extend([o.margin.to_bits(), o.margin_filtered.to_bits()]);
+        v
+    }
+
+    /// Both bundled models (full covariances with duration chains, diagonal ones) over a test
+    /// run with bad samples mixed in: the AVX2 build gives exactly the baseline build's bits.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    #[allow(unsafe_code)]
+    fn avx2_build_matches_baseline() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: only the baseline build runs here");
+            return;
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        for material in ["shore30", "shore6"] {
+            let model = Model::load(&root.join(format!("config/models/{material}.json")))
+                .expect("bundled model");
+            let path = root.join(format!("sim/runs/{material}/run_05.mcap"));
+            let run = &contactd_recording::load_runs(&[path]).expect("bundled run")[0];
+            assert!(run.wrench.len() > 5000, "{material}: a whole run");
+            let mut base = OnlineClassifier::new(&model);
+            let mut avx2 = base.clone();
+            let (mut ob, mut oa) = (Output::default(), Output::default());
+            for (i, w) in run.wrench.iter().enumerate() {
+                let mut w = *w;
+                if i % 997 == 500 {
+                    w[i % 6] = f64::NAN;
+                }
+                base.step_portable(&w, &mut ob);
+                // SAFETY: AVX2 is available (checked above).
+                unsafe { avx2.step_avx2(&w, &mut oa) };
+                assert_eq!(bits(&ob), bits(&oa), "{material} sample {i}");
+            }
+        }
+    }
 
     #[test]
     fn best_two_picks_first_on_ties_and_handles_inf() {

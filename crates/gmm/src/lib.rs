@@ -74,7 +74,7 @@ pub const MAX_FIXED_DIM: usize = kernels::MAX_FIXED;
 /// `exp(x)` of four values `x <= 0` at once, vectorised (accurate to a few ulp; 0 below −708 and
 /// for −inf; positive inputs are clamped to 0; NaN stays NaN): the exponentials of a per-sample
 /// softmax over a handful of classes.
-#[inline]
+#[inline(always)]
 pub fn exp_nonpos4(x: [f64; 4]) -> [f64; 4] {
     linalg::exp_nonpos_lanes(x)
 }

@@ -99,10 +99,14 @@ pub(crate) fn exp_nonpos_estrin(x: f64) -> f64 {
 /// every lane scalar; the scorer at M = 20, 5 blocks, was about 20 % slower).
 #[inline(always)]
 pub(crate) fn exp_nonpos_lanes(x: [f64; 4]) -> [f64; 4] {
-    std::array::from_fn(|l| {
+    // A plain loop, not `array::from_fn`: the closure is a separate function the inliner may
+    // leave out of line, and then an AVX2 caller runs it in the baseline build.
+    let mut out = [0.0; 4];
+    for l in 0..4 {
         let keep = if x[l] < -708.0 { 0 } else { u64::MAX };
-        f64::from_bits(exp_estrin_core(x[l]).to_bits() & keep)
-    })
+        out[l] = f64::from_bits(exp_estrin_core(x[l]).to_bits() & keep);
+    }
+    out
 }
 
 /// Sum with four accumulators (vectorises; order fixed, so results are deterministic).

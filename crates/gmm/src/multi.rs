@@ -110,6 +110,10 @@ impl MultiScorer {
     }
 
     /// `ln p_k(x)` for every mixture into `out`; see the type docs for bad input.
+    ///
+    /// Always inlined, so that a caller compiled for a wider instruction set (the online
+    /// classifier's AVX2 build) compiles it for that set too.
+    #[inline(always)]
     pub fn log_likelihoods(&mut self, x: &[f64], out: &mut [f64]) -> bool {
         if out.len() != self.ranges.len() {
             return false;
@@ -153,15 +157,17 @@ impl MultiScorer {
         }
         // Sums (each ≥ 1: the maximum contributes exp(0)), then their logarithms four at a
         // time.
-        for (outs, ranges) in out.chunks_mut(LANES).zip(self.ranges.chunks(LANES)) {
+        for first in (0..out.len()).step_by(LANES) {
+            let count = (out.len() - first).min(LANES);
             let mut sums = [1.0; LANES];
-            for (s, &(a, b)) in sums.iter_mut().zip(ranges) {
-                *s = self.scratch[a..b].iter().sum();
+            for l in 0..count {
+                let (a, b) = self.ranges[first + l];
+                sums[l] = self.scratch[a..b].iter().sum();
             }
             let logs = ln_lanes(sums);
-            for (o, l) in outs.iter_mut().zip(logs) {
-                if o.is_finite() {
-                    *o += l;
+            for l in 0..count {
+                if out[first + l].is_finite() {
+                    out[first + l] += logs[l];
                 }
             }
         }
@@ -172,7 +178,7 @@ impl MultiScorer {
 /// `ln x` of four positive, normal values at once (fdlibm's `__ieee754_log` reduction and
 /// polynomial, branch-free so that it vectorises; within 1 ulp of libm for every positive
 /// normal input, which the tests check).
-#[inline]
+#[inline(always)]
 fn ln_lanes(x: [f64; LANES]) -> [f64; LANES] {
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000); // fdlibm ln2_hi
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76); // ln2 - ln2_hi
@@ -191,7 +197,9 @@ fn ln_lanes(x: [f64; LANES]) -> [f64; LANES] {
     const ONE_BITS: u64 = 0x3ff0_0000_0000_0000;
     const TWO_52: f64 = 4_503_599_627_370_496.0;
     const TWO_52_BITS: u64 = 0x4330_0000_0000_0000;
-    std::array::from_fn(|l| {
+    // A plain loop, not `array::from_fn` (see `exp_nonpos_lanes`).
+    let mut out = [0.0; LANES];
+    for l in 0..LANES {
         let ix = x[l].to_bits().wrapping_add(ONE_BITS - SQRT_HALF_BITS);
         // The exponent bits as the low mantissa bits of 2^52, minus 2^52 + 1023: exact, and
         // it vectorises (packed i64 -> f64 needs AVX-512).
@@ -205,8 +213,9 @@ fn ln_lanes(x: [f64; LANES]) -> [f64; LANES] {
         let t1 = w * (LG[1] + w * (LG[3] + w * LG[5]));
         let t2 = z * (LG[0] + w * (LG[2] + w * (LG[4] + w * LG[6])));
         let r = t2 + t1;
-        s * (hfsq + r) + k * LN2_LO - hfsq + f + k * LN2_HI
-    })
+        out[l] = s * (hfsq + r) + k * LN2_LO - hfsq + f + k * LN2_HI;
+    }
+    out
 }
 
 /// One component's mean, precision factor and log-normaliser.
@@ -264,27 +273,31 @@ fn pack(d: usize, diag: bool, comps: &[(&Gmm, usize)]) -> Vec<f64> {
 
 /// Component log-probabilities of full-covariance blocks (the scorer's layout and kernel),
 /// [`LANES`] per pass.
-#[inline]
+#[inline(always)]
 fn full_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
     if D == 0 || d != D || x.len() < D {
         return;
     }
-    for (blk, out) in blocks
-        .chunks_exact(block_len(D))
-        .zip(out.chunks_exact_mut(LANES))
-    {
-        out.copy_from_slice(&block_lanes::<D>(d, x, blk));
+    // Index loops rather than zipped iterators throughout the online path: `Zip::new` is a
+    // function the inliner may leave out of line, and then an AVX2 caller runs it in the
+    // baseline build.
+    let len = block_len(D);
+    for b in 0..(blocks.len() / len).min(out.len() / LANES) {
+        let o = block_lanes::<D>(d, x, &blocks[b * len..(b + 1) * len]);
+        out[b * LANES..(b + 1) * LANES].copy_from_slice(&o);
     }
 }
 
 /// Component log-probabilities of diagonal blocks, [`LANES`] per pass.
-#[inline]
+#[inline(always)]
 fn diag_blocks<const D: usize>(d: usize, x: &[f64], blocks: &[f64], out: &mut [f64]) {
     if D == 0 || d != D || x.len() < D {
         return;
     }
     let len = (2 * D + 1) * LANES;
-    for (blk, out) in blocks.chunks_exact(len).zip(out.chunks_exact_mut(LANES)) {
+    for b in 0..(blocks.len() / len).min(out.len() / LANES) {
+        let blk = &blocks[b * len..(b + 1) * len];
+        let out = &mut out[b * LANES..(b + 1) * LANES];
         let at = |t: usize, l: usize| blk[t * LANES + l];
         let mut q = [0.0f64; LANES];
         for i in 0..D {
