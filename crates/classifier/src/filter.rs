@@ -494,34 +494,62 @@ impl ForwardFilter {
         if !max.is_finite() {
             return false;
         }
-        let mut mass = if self.started {
-            self.predict()
-        } else {
-            // The initial belief sits in each phase's first stage.
-            self.next.copy_from_slice(&self.initial);
-            std::array::from_fn(|j| {
-                if j < n {
-                    self.initial[self.start[j]]
-                } else {
-                    0.0
-                }
-            })
-        };
         // Tempered emissions, four exponentials per call; NaN becomes -inf (compares false),
         // so it is a zero emission like -inf, as are the unused phases.
         let mut shifted = [f64::NEG_INFINITY; MAX_PHASES];
         for j in 0..n {
-            let l = log_lik[j];
-            if l > f64::NEG_INFINITY {
-                shifted[j] = self.tempering * (l - max);
-            }
+            shifted[j] = self.emission_exponent(log_lik[j], max);
         }
         let mut emis = [0.0; MAX_PHASES];
         for c in (0..MAX_PHASES).step_by(4) {
             let x = &shifted[c..c + 4];
             emis[c..c + 4].copy_from_slice(&contactd_gmm::exp_nonpos4([x[0], x[1], x[2], x[3]]));
         }
+        self.step_emissions(&emis, out)
+    }
+
+    /// The exponent of phase `j`'s tempered emission, `τ (l_j − max_k l_k)`, or `-inf` for a
+    /// `-inf` or NaN log-likelihood; its exponential is what [`ForwardFilter::step_emissions`]
+    /// takes.
+    #[inline(always)]
+    pub fn emission_exponent(&self, log_lik: f64, max: f64) -> f64 {
+        if log_lik > f64::NEG_INFINITY {
+            self.tempering * (log_lik - max)
+        } else {
+            f64::NEG_INFINITY
+        }
+    }
+
+    /// [`ForwardFilter::step`] from the emissions `exp(emission_exponent(l_j, max))` (length ≥
+    /// `n`; the best phase's is 1), for a caller that takes these exponentials together with
+    /// others. Returns `false` (state untouched) when a slice is too short or no emission is
+    /// positive.
+    #[inline(always)]
+    pub fn step_emissions(&mut self, emis: &[f64], out: &mut [f64]) -> bool {
+        let n = self.n;
+        if emis.len() < n || out.len() < n || !emis[..n].iter().any(|&e| e > 0.0) {
+            return false;
+        }
+        let mut mass = if self.started {
+            self.predict()
+        } else {
+            // The initial belief sits in each phase's first stage.
+            self.next.copy_from_slice(&self.initial);
+            let mut mass = [0.0; MAX_PHASES];
+            for j in 0..n {
+                mass[j] = self.initial[self.start[j]];
+            }
+            mass
+        };
         let mut z = 0.0;
+        // NaN or negative emissions (a caller's bug) count as 0.
+        let emis: [f64; MAX_PHASES] = {
+            let mut e = [0.0; MAX_PHASES];
+            for j in 0..n {
+                e[j] = if emis[j] > 0.0 { emis[j] } else { 0.0 };
+            }
+            e
+        };
         for j in 0..n {
             // Flushed like the stages, so a left phase's belief never turns subnormal either.
             mass[j] = flush(mass[j] * emis[j]);

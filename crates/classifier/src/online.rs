@@ -154,23 +154,30 @@ impl OnlineClassifier {
             return;
         }
         self.tare = tare;
-        // Four exponentials per call (MAX_PHASES = 8: at most two calls); phases beyond `n`
-        // are -inf and give 0.
+        // The exponentials of both softmaxes in one pass, four per call (three calls for five
+        // phases instead of four): the posterior's `exp(lp_k - max)` in `0..n`, the filter's
+        // tempered emissions in `n..2n`; unused slots are -inf and give 0.
+        let mut max_ll = f64::NEG_INFINITY;
+        for &l in &ll[..n] {
+            max_ll = if l > max_ll { l } else { max_ll };
+        }
+        let mut arg = [f64::NEG_INFINITY; 2 * MAX_PHASES];
+        for k in 0..n {
+            arg[k] = lp[k] - max;
+            arg[n + k] = self.filter.emission_exponent(ll[k], max_ll);
+        }
+        let mut e = [0.0; 2 * MAX_PHASES];
+        for c in (0..2 * n).step_by(4) {
+            let a = &arg[c..c + 4];
+            e[c..c + 4].copy_from_slice(&contactd_gmm::exp_nonpos4([a[0], a[1], a[2], a[3]]));
+        }
         let mut z = 0.0;
-        // (Index loops, not zipped iterators: see `step_portable`.)
-        for c in (0..MAX_PHASES).step_by(4) {
-            let e = contactd_gmm::exp_nonpos4([
-                lp[c] - max,
-                lp[c + 1] - max,
-                lp[c + 2] - max,
-                lp[c + 3] - max,
-            ]);
-            out.posterior[c..c + 4].copy_from_slice(&e);
-            z += (e[0] + e[1]) + (e[2] + e[3]);
+        for k in 0..n {
+            z += e[k];
         }
         let inv = 1.0 / z;
         for k in 0..n {
-            out.posterior[k] *= inv;
+            out.posterior[k] = e[k] * inv;
         }
         for k in n..MAX_PHASES {
             out.posterior[k] = 0.0;
@@ -183,7 +190,8 @@ impl OnlineClassifier {
         let (d, m) = best_two(&lp[..n]);
         out.decision = d as u8;
         out.margin = m.min(MARGIN_CAP);
-        self.filter.step(&ll[..n], &mut out.posterior_filtered[..n]);
+        self.filter
+            .step_emissions(&e[n..2 * n], &mut out.posterior_filtered[..n]);
         let (df, mf) = best_two_of_ln(&out.posterior_filtered[..n]);
         out.decision_filtered = df as u8;
         out.margin_filtered = mf.min(MARGIN_CAP);

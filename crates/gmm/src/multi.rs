@@ -39,6 +39,8 @@ pub struct MultiScorer {
     /// Component range `[start, end)` of each mixture in the concatenated order.
     ranges: Vec<(usize, usize)>,
     layout: Layout,
+    /// The common number of components of every mixture, or 0 when they differ.
+    uniform: usize,
     /// Per component slot (padded to a multiple of [`LANES`] with -inf): its log-probability,
     /// then its exponential.
     scratch: Vec<f64>,
@@ -91,10 +93,19 @@ impl MultiScorer {
         } else {
             Layout::Each(models.iter().map(|m| m.scorer()).collect())
         };
+        let uniform = if models
+            .iter()
+            .all(|m| m.n_components() == first.n_components())
+        {
+            first.n_components()
+        } else {
+            0
+        };
         Ok(MultiScorer {
             dim: d,
             ranges,
             layout,
+            uniform,
             scratch: vec![f64::NEG_INFINITY; slots],
         })
     }
@@ -137,41 +148,114 @@ impl MultiScorer {
                 crate::kernels::dispatch_dim!(d, diag_blocks(x, blocks, &mut self.scratch))
             }
         }
-        // Each mixture's slots shifted by its maximum (contiguous ranges, no lookups), then
-        // every slot exponentiated four at a time (padding stays -inf and gives 0), then one
-        // sum and one logarithm per mixture.
-        for (k, &(a, b)) in self.ranges.iter().enumerate() {
-            let v = &mut self.scratch[a..b];
-            let mut m = f64::NEG_INFINITY;
-            for &x in v.iter() {
-                m = if x > m { x } else { m };
-            }
-            out[k] = m;
-            if m.is_finite() {
-                v.iter_mut().for_each(|x| *x -= m);
-            }
-        }
-        for chunk in self.scratch.chunks_exact_mut(LANES) {
-            let e = exp_nonpos_lanes([chunk[0], chunk[1], chunk[2], chunk[3]]);
-            chunk.copy_from_slice(&e);
-        }
-        // Sums (each ≥ 1: the maximum contributes exp(0)), then their logarithms four at a
-        // time.
-        for first in (0..out.len()).step_by(LANES) {
-            let count = (out.len() - first).min(LANES);
-            let mut sums = [1.0; LANES];
-            for l in 0..count {
-                let (a, b) = self.ranges[first + l];
-                sums[l] = self.scratch[a..b].iter().sum();
-            }
-            let logs = ln_lanes(sums);
-            for l in 0..count {
-                if out[first + l].is_finite() {
-                    out[first + l] += logs[l];
-                }
-            }
+        // Mixtures of equally many components (the usual case) take a path unrolled for that
+        // count; it does exactly the general path's arithmetic.
+        match self.uniform {
+            1 => lse_uniform::<1>(&mut self.scratch, out),
+            2 => lse_uniform::<2>(&mut self.scratch, out),
+            3 => lse_uniform::<3>(&mut self.scratch, out),
+            4 => lse_uniform::<4>(&mut self.scratch, out),
+            _ => lse_ranges(&self.ranges, &mut self.scratch, out),
         }
         true
+    }
+}
+
+/// Each mixture's log-sum-exp over its slots `ranges[k]` of `scratch` into `out[k]` (general
+/// component counts): the slots are shifted by the mixture's maximum (contiguous ranges, no
+/// lookups), every slot is exponentiated four at a time (padding stays -inf and gives 0), then
+/// one sum and one logarithm per mixture.
+#[inline(always)]
+fn lse_ranges(ranges: &[(usize, usize)], scratch: &mut [f64], out: &mut [f64]) {
+    for (k, &(a, b)) in ranges.iter().enumerate() {
+        let v = &mut scratch[a..b];
+        let mut m = f64::NEG_INFINITY;
+        for &x in v.iter() {
+            m = if x > m { x } else { m };
+        }
+        out[k] = m;
+        if m.is_finite() {
+            v.iter_mut().for_each(|x| *x -= m);
+        }
+    }
+    for chunk in scratch.chunks_exact_mut(LANES) {
+        let e = exp_nonpos_lanes([chunk[0], chunk[1], chunk[2], chunk[3]]);
+        chunk.copy_from_slice(&e);
+    }
+    // Sums (each ≥ 1: the maximum contributes exp(0)), then their logarithms four at a time.
+    for first in (0..out.len()).step_by(LANES) {
+        let count = (out.len() - first).min(LANES);
+        let mut sums = [1.0; LANES];
+        for l in 0..count {
+            let (a, b) = ranges[first + l];
+            sums[l] = scratch[a..b].iter().sum();
+        }
+        add_logs(&mut out[first..first + count], sums);
+    }
+}
+
+/// [`lse_ranges`] when every mixture has `M` components (mixture `k` in slots `kM..(k+1)M`),
+/// unrolled; the same operations in the same order. With `M = 1` the log-sum-exp is the slot
+/// itself (`exp(0) = 1` and `ln 1 = 0` exactly), so no exponential or logarithm is taken.
+#[inline(always)]
+fn lse_uniform<const M: usize>(scratch: &mut [f64], out: &mut [f64]) {
+    let n = out.len();
+    if scratch.len() < n * M {
+        return;
+    }
+    if M == 1 {
+        for k in 0..n {
+            // As the general path's maximum: NaN counts as -inf.
+            out[k] = if scratch[k] > f64::NEG_INFINITY {
+                scratch[k]
+            } else {
+                f64::NEG_INFINITY
+            };
+        }
+        return;
+    }
+    for k in 0..n {
+        let v = &mut scratch[k * M..(k + 1) * M];
+        let mut m = f64::NEG_INFINITY;
+        for c in 0..M {
+            m = if v[c] > m { v[c] } else { m };
+        }
+        out[k] = m;
+        if m.is_finite() {
+            for c in 0..M {
+                v[c] -= m;
+            }
+        }
+    }
+    for c in (0..(n * M).div_ceil(LANES) * LANES).step_by(LANES) {
+        let x = &scratch[c..c + LANES];
+        let e = exp_nonpos_lanes([x[0], x[1], x[2], x[3]]);
+        scratch[c..c + LANES].copy_from_slice(&e);
+    }
+    for first in (0..n).step_by(LANES) {
+        let count = (n - first).min(LANES);
+        let mut sums = [1.0; LANES];
+        for l in 0..count {
+            let v = &scratch[(first + l) * M..(first + l + 1) * M];
+            let mut s = v[0];
+            for c in 1..M {
+                s += v[c];
+            }
+            sums[l] = s;
+        }
+        add_logs(&mut out[first..first + count], sums);
+    }
+}
+
+/// `out[l] += ln sums[l]` for the finite maxima in `out` (a mixture with no finite slot stays
+/// `-inf` or NaN).
+#[inline(always)]
+fn add_logs(out: &mut [f64], sums: [f64; LANES]) {
+    let logs = ln_lanes(sums);
+    for l in 0..out.len().min(LANES) {
+        if out[l].is_finite() {
+            out[l] += logs[l];
+        }
     }
 }
 
@@ -373,6 +457,32 @@ mod tests {
                 let far = vec![1e6; d];
                 assert!(ms.log_likelihoods(&far, &mut out));
                 assert!(out.iter().all(|v| v.is_finite() && *v < -1e6));
+            }
+        }
+    }
+
+    /// Five mixtures of `m` components each (1..=4 take the unrolled path) give bit for bit
+    /// what the general path gives, and agree with each mixture scored alone.
+    #[test]
+    fn equal_component_counts_match_the_general_path() {
+        for cov in [CovarianceType::Full, CovarianceType::Diag] {
+            for m in 1..=5usize {
+                let models: Vec<Gmm> = (0..5).map(|i| fit(6, m, cov, i as u64 + 7)).collect();
+                let refs: Vec<&Gmm> = models.iter().collect();
+                let mut fast = MultiScorer::new(&refs).unwrap();
+                assert_eq!(fast.uniform, m);
+                let mut general = fast.clone();
+                general.uniform = 0;
+                let (mut a, mut b) = ([0.0; 5], [0.0; 5]);
+                for x in data(6, 100, 5).chunks_exact(6) {
+                    assert!(fast.log_likelihoods(x, &mut a));
+                    assert!(general.log_likelihoods(x, &mut b));
+                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{cov:?} m={m}");
+                    for (k, g) in models.iter().enumerate() {
+                        let want = g.score_samples(x)[0];
+                        assert!((a[k] - want).abs() <= 1e-10 * want.abs().max(1.0));
+                    }
+                }
             }
         }
     }
