@@ -284,7 +284,7 @@ fn baseline_rows(
         let mut raw = Confusion::new(phases);
         let mut filt = Confusion::new(phases);
         let f = model.filter();
-        let fp = crate::train::fold_filter(data, f.stage_cap, f.leak_mode, f.leak, f.tempering);
+        let fp = crate::train::fold_filter(data, &crate::train::FilterChoice::of(f));
         for run in test {
             let s = bank.score(run);
             raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
@@ -306,8 +306,7 @@ fn baseline_rows(
                     csr_filtered: Some(csrf),
                     train_time_s: time,
                     config: mix.to_string(),
-                    note: "fixed configuration; filtered = with our filter's leak and tempering"
-                        .into(),
+                    note: "fixed configuration; filtered = with our filter's parameters".into(),
                     curve: vec![],
                 });
             }
@@ -368,13 +367,14 @@ fn baseline_rows(
         csr_filtered: Some(filt.csr()),
         train_time_s: report.map_or(f64::NAN, |r| r.time_total_s),
         config: format!(
-            "{}; filter stage cap={} ({} stages) leak={:e} ({}) tempering={}",
+            "{}; filter stage cap={} ({} stages) leak={:e} ({}) tempering={} floor={}",
             model.config(),
             model.filter().stage_cap,
             model.filter().total_stages(),
             model.filter().leak,
             model.filter().leak_mode,
-            model.filter().tempering
+            model.filter().tempering,
+            model.filter().floor_label()
         ),
         note: "selection on training runs only; time is the whole CV search + final fit".into(),
         curve: vec![],

@@ -28,8 +28,15 @@
 //! * The tempering exponent `τ ∈ (0, 1]` flattens the emissions: successive wrench samples at
 //!   100 Hz are strongly correlated, so treating them as independent evidence makes the
 //!   filter over-confident. `τ < 1` compensates.
+//! * The optional emission floor `C` ([`FilterParams::floor`], nats) caps how far one sample
+//!   can rule a phase out: the log-likelihoods enter as `max(ll_j, max_k ll_k − C)`. Without it,
+//!   a run whose wrench leaves the training range in a direction where the true phase's
+//!   mixture is narrow (a larger lateral force, say) vetoes that phase on every sample, however
+//!   long the duration chains say the previous phase has lasted; with it, such samples weigh at
+//!   most `τ C` each and the durations decide. It is the likelihood of a contaminated model, a
+//!   phase's mixture plus a small outlier density proportional to the best phase's.
 //!
-//! The stage cap, `ε` and `τ` are chosen by cross-validation (see [`crate::train`]). Emissions
+//! The stage cap, `ε`, `τ` and `C` are chosen by cross-validation (see [`crate::train`]). Emissions
 //! enter in the log domain (`exp(τ (ll_j − max_k ll_k))`), and the belief is kept normalised
 //! after every step (the scaled forward algorithm): the same recursion as the log-domain one
 //! ([`log_forward`], kept as the reference the tests compare with). Because `ε > 0` every phase's
@@ -46,6 +53,8 @@ use serde::{Deserialize, Serialize};
 pub const LEAK_RANGE: (f64, f64) = (1e-12, 0.5);
 /// Valid range of the tempering exponent `τ`.
 pub const TEMPERING_RANGE: (f64, f64) = (1e-3, 1.0);
+/// Valid range of the emission floor `C` (nats).
+pub const FLOOR_RANGE: (f64, f64) = (1e-3, 1e4);
 /// Most stages of one phase's duration chain.
 pub const MAX_STAGES: u32 = 4096;
 /// [`ForwardFilter::skip`] propagates at most this many missing samples one by one; a longer
@@ -94,6 +103,10 @@ pub struct FilterParams {
     pub leak_mode: LeakMode,
     /// Emission tempering exponent `τ`, in [`TEMPERING_RANGE`].
     pub tempering: f64,
+    /// Emission floor `C` in nats, in [`FLOOR_RANGE`]: each phase's log-likelihood enters as
+    /// at least the best phase's minus `C`. Absent (model files written before it): no floor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floor: Option<f64>,
     /// Belief before the first sample (sums to 1), per phase (it starts at the first stage).
     pub initial: Vec<f64>,
 }
@@ -113,8 +126,14 @@ impl FilterParams {
             leak: 1e-4,
             leak_mode: LeakMode::Any,
             tempering: 0.2,
+            floor: None,
             initial: start_in_first(n),
         }
+    }
+
+    /// The emission floor for people: `none` or `5 nats`.
+    pub fn floor_label(&self) -> String {
+        self.floor.map_or("none".into(), |c| format!("{c} nats"))
     }
 
     /// Stages of phase `j` (1 when [`FilterParams::stages`] is empty).
@@ -190,6 +209,14 @@ impl FilterParams {
                     "{} is outside [{}, {}]",
                     self.tempering, TEMPERING_RANGE.0, TEMPERING_RANGE.1
                 ),
+            ));
+        }
+        if let Some(c) = self.floor
+            && !(c.is_finite() && c >= FLOOR_RANGE.0 && c <= FLOOR_RANGE.1)
+        {
+            return Err((
+                "filter.floor".into(),
+                format!("{c} is outside [{}, {}]", FLOOR_RANGE.0, FLOOR_RANGE.1),
             ));
         }
         if self.initial.len() != n {
@@ -332,6 +359,8 @@ pub struct ForwardFilter {
     /// (0 for the last phase).
     forward_share: [f64; MAX_PHASES],
     tempering: f64,
+    /// `−C` of the emission floor, or `-inf` without one.
+    neg_floor: f64,
     /// Initial belief over stages (each phase's mass in its first stage).
     initial: Vec<f64>,
     alpha: Vec<f64>,
@@ -387,6 +416,7 @@ impl ForwardFilter {
                 }
             }),
             tempering: p.tempering,
+            neg_floor: p.floor.map_or(f64::NEG_INFINITY, |c| -c),
             alpha: initial.clone(),
             scale: [1.0; MAX_PHASES],
             next: vec![0.0; total],
@@ -508,13 +538,20 @@ impl ForwardFilter {
         self.step_emissions(&emis, out)
     }
 
-    /// The exponent of phase `j`'s tempered emission, `τ (l_j − max_k l_k)`, or `-inf` for a
+    /// The exponent of phase `j`'s tempered emission, `τ max(l_j − max_k l_k, −C)`, or `-inf` for a
     /// `-inf` or NaN log-likelihood; its exponential is what [`ForwardFilter::step_emissions`]
     /// takes.
     #[inline(always)]
     pub fn emission_exponent(&self, log_lik: f64, max: f64) -> f64 {
         if log_lik > f64::NEG_INFINITY {
-            self.tempering * (log_lik - max)
+            let d = log_lik - max;
+            // Without a floor `neg_floor` is -inf and `d` passes unchanged.
+            self.tempering
+                * if d > self.neg_floor {
+                    d
+                } else {
+                    self.neg_floor
+                }
         } else {
             f64::NEG_INFINITY
         }
@@ -682,6 +719,14 @@ pub fn log_forward(p: &FilterParams, log_lik: &[Vec<f64>]) -> Vec<Vec<f64>> {
         })
         .collect();
     for (t, ll) in log_lik.iter().enumerate() {
+        let best = ll.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+        let ll: Vec<f64> = ll
+            .iter()
+            .map(|&l| match p.floor {
+                Some(c) if l > f64::NEG_INFINITY => l.max(best - c),
+                _ => l,
+            })
+            .collect();
         let pred: Vec<f64> = if t == 0 {
             log_alpha.clone()
         } else {
@@ -733,8 +778,22 @@ mod tests {
             leak_mode: LeakMode::Any,
             leak: rng.random_range(0.001..0.2),
             tempering: rng.random_range(0.1..1.0),
+            // Half the cases with a floor that binds for some of the test log-likelihoods.
+            floor: (rng.random_range(0..2) == 1).then(|| rng.random_range(0.5..6.0)),
             initial,
         }
+    }
+
+    /// The definition of the floor, for the brute forces: `max(l, best − C)` per sample.
+    fn floored(p: &FilterParams, ll: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        ll.iter()
+            .map(|row| {
+                let best = row.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+                row.iter()
+                    .map(|&l| p.floor.map_or(l, |c| l.max(best - c)))
+                    .collect()
+            })
+            .collect()
     }
 
     fn staged(n: usize, max_stages: u32, rng: &mut ChaCha8Rng) -> FilterParams {
@@ -749,6 +808,7 @@ mod tests {
 
     /// Filtered phase posteriors by summing over all S^T stage paths.
     fn brute_force_stages(p: &FilterParams, ll: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let ll = &floored(p, ll);
         let n = p.stay.len();
         let (a, owner) = stage_matrix(p);
         let total = owner.len();
@@ -789,6 +849,7 @@ mod tests {
 
     /// Filtered posterior at every time by summing over all N^T state paths.
     fn brute_force(p: &FilterParams, ll: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let ll = &floored(p, ll);
         let n = p.stay.len();
         let tr = Transition::new(&p.stay, p.leak);
         let mut out = Vec::new();
@@ -1002,6 +1063,7 @@ mod tests {
                 leak: 1e-9,
                 leak_mode: LeakMode::Any,
                 tempering: 1.0,
+                floor: None,
                 initial: start_in_first(3),
             };
             let mut f = ForwardFilter::new(&p);
@@ -1077,6 +1139,44 @@ mod tests {
         assert_eq!(out[0], 0.0);
     }
 
+    /// The case the floor is for: the next phase's mixture rules out every sample by 390 nats
+    /// (the run left its training range). Without a floor the filter never leaves the previous
+    /// phase; with `C = 5` each sample weighs `τ C = 0.05` nats, less than what staying in the
+    /// last stage of a chain long over costs (`−ln 0.9`), so the durations move it on. Evidence
+    /// within the floor decides exactly as before.
+    #[test]
+    fn floor_lets_durations_overrule_a_persistent_veto() {
+        let p = |floor| FilterParams {
+            stay: vec![0.9, 0.9],
+            stages: vec![4, 1],
+            stage_cap: 4,
+            leak: 1e-9,
+            leak_mode: LeakMode::Forward,
+            tempering: 0.01,
+            floor,
+            initial: start_in_first(2),
+        };
+        let last = |p: FilterParams, ll: [f64; 2]| {
+            let mut f = ForwardFilter::new(&p);
+            let mut out = [0.0; MAX_PHASES];
+            for _ in 0..400 {
+                assert!(f.step(&ll, &mut out));
+            }
+            out[1]
+        };
+        assert!(last(p(None), [-10.0, -400.0]) < 0.01);
+        assert!(last(p(Some(5.0)), [-10.0, -400.0]) > 0.999);
+        // Within the floor nothing changes.
+        assert_eq!(
+            last(p(None), [-10.0, -12.0]).to_bits(),
+            last(p(Some(5.0)), [-10.0, -12.0]).to_bits()
+        );
+        let mut bad = p(Some(-1.0));
+        assert_eq!(bad.check(2).unwrap_err().0, "filter.floor");
+        bad.floor = Some(f64::NAN);
+        assert_eq!(bad.check(2).unwrap_err().0, "filter.floor");
+    }
+
     #[test]
     fn recovers_through_the_leak() {
         let p = FilterParams {
@@ -1086,6 +1186,7 @@ mod tests {
             leak: 1e-3,
             leak_mode: LeakMode::Any,
             tempering: 1.0,
+            floor: None,
             initial: vec![0.0, 0.0, 1.0],
         };
         let mut f = ForwardFilter::new(&p);

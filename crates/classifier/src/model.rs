@@ -9,7 +9,7 @@
 //!               "features": "wrench" },
 //!   "mixtures": [ <contactd-gmm model>, … one per phase ],
 //!   "filter": { "stay": [N], "stages": [N], "stage_cap": 256, "leak": 1e-9,
-//!               "tempering": 0.02, "initial": [N] },
+//!               "tempering": 0.02, "floor": 5.0, "initial": [N] },  // floor optional
 //!   "provenance": { "created_by": …, "train_files": […], "report": { CV table, … } } }
 //! ```
 //!

@@ -29,7 +29,8 @@ use crate::data::{FitData, Prepared, phase_names, rate_of};
 use crate::error::ClassifierError;
 use crate::features::FeatureSet;
 use crate::filter::{
-    FilterParams, LEAK_RANGE, LeakMode, MAX_STAGES, TEMPERING_RANGE, chain_from_durations,
+    FLOOR_RANGE, FilterParams, LEAK_RANGE, LeakMode, MAX_STAGES, TEMPERING_RANGE,
+    chain_from_durations,
 };
 use crate::metrics::Confusion;
 use crate::model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
@@ -93,6 +94,11 @@ pub struct TrainConfig {
     pub leak_mode_grid: Vec<LeakMode>,
     /// Filter tempering values tried.
     pub tempering_grid: Vec<f64>,
+    /// Emission floors `C` (nats) tried for the selected configuration, `None` = no floor
+    /// (every configuration of the search is scored without; earlier entries win ties). The
+    /// default tries none: on the bundled runs cross-validation rejected every floor, and each
+    /// entry multiplies the filter search and the model file's filter table.
+    pub floor_grid: Vec<Option<f64>>,
     /// Criterion for the mixture configuration.
     pub select_by: SelectBy,
     /// Class priors.
@@ -126,6 +132,7 @@ impl Default for TrainConfig {
             stage_cap_grid: vec![1, 16, 64, 256, 1024],
             leak_mode_grid: vec![LeakMode::Forward, LeakMode::Any],
             tempering_grid: vec![0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
+            floor_grid: no_floor(),
             select_by: SelectBy::Raw,
             priors: PriorKind::Equal,
             tare_s: 0.0,
@@ -227,6 +234,22 @@ impl TrainConfig {
                 &format!("non-empty, each in 1..={MAX_STAGES}"),
             );
         }
+        if self.floor_grid.is_empty()
+            || self
+                .floor_grid
+                .iter()
+                .flatten()
+                .any(|c| !(c.is_finite() && *c >= FLOOR_RANGE.0 && *c <= FLOOR_RANGE.1))
+        {
+            return bad(
+                "floor_grid",
+                format!("{:?}", self.floor_grid),
+                &format!(
+                    "non-empty, each none or in [{}, {}]",
+                    FLOOR_RANGE.0, FLOOR_RANGE.1
+                ),
+            );
+        }
         if self.leak_mode_grid.is_empty() {
             return bad(
                 "leak_mode_grid",
@@ -289,6 +312,45 @@ pub struct FoldReport {
     pub score: Vec<String>,
 }
 
+fn no_floor() -> Vec<Option<f64>> {
+    vec![None]
+}
+
+/// One point of the filter grid: what [`fold_filter`] takes besides a fold's durations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct FilterChoice {
+    pub(crate) stage_cap: u32,
+    pub(crate) leak_mode: LeakMode,
+    pub(crate) leak: f64,
+    pub(crate) tempering: f64,
+    pub(crate) floor: Option<f64>,
+}
+
+impl FilterChoice {
+    /// The choice a filter was built with.
+    pub(crate) fn of(p: &FilterParams) -> FilterChoice {
+        FilterChoice {
+            stage_cap: p.stage_cap,
+            leak_mode: p.leak_mode,
+            leak: p.leak,
+            tempering: p.tempering,
+            floor: p.floor,
+        }
+    }
+
+    /// The plain filter the mixture search scores every configuration with: geometric
+    /// durations, leak into any phase, no floor.
+    fn geometric(leak: f64, tempering: f64) -> FilterChoice {
+        FilterChoice {
+            stage_cap: 1,
+            leak_mode: LeakMode::Any,
+            leak,
+            tempering,
+            floor: None,
+        }
+    }
+}
+
 /// CV CSR of one filter setting for the selected configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FilterRow {
@@ -302,6 +364,9 @@ pub struct FilterRow {
     pub leak: f64,
     /// Tempering.
     pub tempering: f64,
+    /// Emission floor (nats), `None` = none (reports written before it).
+    #[serde(default)]
+    pub floor: Option<f64>,
     /// Pooled CV CSR after the filter.
     pub cv_csr_filtered: f64,
 }
@@ -468,7 +533,7 @@ impl CvContext<'_> {
                     let scores = bank.score(run);
                     raw.merge(&confusion(self.phases, &run.labels, &bank.decide(&scores)));
                     for (g, &(leak, tempering)) in grid.iter().enumerate() {
-                        let p = fold_filter(data, 1, LeakMode::Any, leak, tempering);
+                        let p = fold_filter(data, &FilterChoice::geometric(leak, tempering));
                         filt[g].merge(&confusion(
                             self.phases,
                             &run.labels,
@@ -559,19 +624,27 @@ impl CvContext<'_> {
             })
             .collect();
         let mut grid = Vec::new();
-        for &cap in &self.cfg.stage_cap_grid {
-            for &mode in &self.cfg.leak_mode_grid {
-                for &(leak, tempering) in &self.grid() {
-                    grid.push((cap, mode, leak, tempering));
+        for &stage_cap in &self.cfg.stage_cap_grid {
+            for &leak_mode in &self.cfg.leak_mode_grid {
+                for &floor in &self.cfg.floor_grid {
+                    for &(leak, tempering) in &self.grid() {
+                        grid.push(FilterChoice {
+                            stage_cap,
+                            leak_mode,
+                            leak,
+                            tempering,
+                            floor,
+                        });
+                    }
                 }
             }
         }
         grid.par_iter()
-            .map(|&(stage_cap, leak_mode, leak, tempering)| {
+            .map(|choice| {
                 let mut c = Confusion::new(self.phases);
                 for (f, run, scores) in &scored {
                     let data = self.data(features, *f);
-                    let p = fold_filter(data, stage_cap, leak_mode, leak, tempering);
+                    let p = fold_filter(data, choice);
                     c.merge(&confusion(
                         self.phases,
                         &run.labels,
@@ -579,10 +652,11 @@ impl CvContext<'_> {
                     ));
                 }
                 FilterRow {
-                    stage_cap,
-                    leak_mode,
-                    leak,
-                    tempering,
+                    stage_cap: choice.stage_cap,
+                    leak_mode: choice.leak_mode,
+                    leak: choice.leak,
+                    tempering: choice.tempering,
+                    floor: choice.floor,
                     cv_csr_filtered: c.csr(),
                 }
             })
@@ -602,24 +676,20 @@ fn best_index(v: &[f64]) -> usize {
 }
 
 /// The filter for a fit on `data`: duration chains from its segment lengths with at most
-/// `stage_cap` stages per phase, and the given leak and tempering.
-pub(crate) fn fold_filter(
-    data: &FitData,
-    stage_cap: u32,
-    leak_mode: LeakMode,
-    leak: f64,
-    tempering: f64,
-) -> FilterParams {
+/// `choice.stage_cap` stages per phase, and the chosen leak, tempering and floor.
+pub(crate) fn fold_filter(data: &FitData, choice: &FilterChoice) -> FilterParams {
     let n = data.mean_duration.len();
-    let (stages, stay) = chain_from_durations(&data.mean_duration, &data.var_duration, stage_cap);
+    let (stages, stay) =
+        chain_from_durations(&data.mean_duration, &data.var_duration, choice.stage_cap);
     FilterParams {
         stay,
         stages,
-        stage_cap,
-        leak,
-        leak_mode,
-        tempering,
-        initial: smoothed_initial(&data.first, leak, n),
+        stage_cap: choice.stage_cap,
+        leak: choice.leak,
+        leak_mode: choice.leak_mode,
+        tempering: choice.tempering,
+        floor: choice.floor,
+        initial: smoothed_initial(&data.first, choice.leak, n),
     }
 }
 
@@ -889,7 +959,13 @@ fn train_inner(
             let _ = ctx.rate;
             let sel = (
                 b.row.config,
-                Some((fb.stage_cap, fb.leak_mode, fb.leak, fb.tempering)),
+                Some(FilterChoice {
+                    stage_cap: fb.stage_cap,
+                    leak_mode: fb.leak_mode,
+                    leak: fb.leak,
+                    tempering: fb.tempering,
+                    floor: fb.floor,
+                }),
                 b.row.cv_csr,
                 Some(fb.cv_csr_filtered),
             );
@@ -913,9 +989,10 @@ fn train_inner(
             r
         })
         .collect::<Result<_, _>>()?;
-    let (stage_cap, leak_mode, leak, tempering) =
-        best_filter.unwrap_or((1, LeakMode::Any, 1e-4, 0.2));
-    let filter = fold_filter(&data, stage_cap, leak_mode, leak, tempering);
+    let filter = fold_filter(
+        &data,
+        &best_filter.unwrap_or(FilterChoice::geometric(1e-4, 0.2)),
+    );
     let time_final_s = t_final.elapsed().as_secs_f64();
     let report = TrainReport {
         config: cfg.clone(),

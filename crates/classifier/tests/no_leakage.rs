@@ -21,17 +21,19 @@ fn runs() -> Vec<Run> {
 /// chains, variances) saw the held-out run (or any other), the numbers would differ.
 #[test]
 fn cv_scores_equal_models_trained_without_the_held_out_run() {
-    // Stage cap 1: the per-configuration row; cap 16: the filter search's chains.
-    for cap in [1, 16] {
-        cv_matches_fold_models(cap);
+    // Stage cap 1: the per-configuration row; cap 16: the filter search's chains, without and
+    // with an emission floor (which the online classifier must then apply as CV did).
+    for (cap, floor) in [(1, None), (16, None), (16, Some(3.0))] {
+        cv_matches_fold_models(cap, floor);
     }
 }
 
-fn cv_matches_fold_models(cap: u32) {
+fn cv_matches_fold_models(cap: u32, floor: Option<f64>) {
     let runs = runs();
     let mut cfg = common::fixed(2);
-    // One cap, so that the fold models below get the same kind of chain.
+    // One cap and one floor, so that the fold models below get the same kind of filter.
     cfg.stage_cap_grid = vec![cap];
+    cfg.floor_grid = vec![floor];
     let (_, report) = train(&cfg, &runs, None).unwrap();
     assert_eq!(report.folds.len(), 3);
     let row = &report.table[0];
@@ -50,6 +52,8 @@ fn cv_matches_fold_models(cap: u32) {
             .find(|r| r.cv_csr_filtered == report.selected_cv_csr_filtered.unwrap())
             .unwrap();
         assert_eq!(best.stage_cap, cap);
+        assert_eq!(best.floor, floor);
+        assert_eq!(report.filter.floor, floor);
         assert!(
             report.filter.stages.iter().any(|&s| s > 1),
             "{:?}",
@@ -78,6 +82,7 @@ fn cv_matches_fold_models(cap: u32) {
         parts.filter.leak = leak;
         parts.filter.leak_mode = leak_mode;
         parts.filter.tempering = tempering;
+        assert_eq!(parts.filter.floor, floor);
         let n = phases.len() as f64;
         parts.filter.initial = (0..phases.len())
             .map(|j| if j == 0 { 1.0 - leak } else { 0.0 } + leak / n)
@@ -90,7 +95,7 @@ fn cv_matches_fold_models(cap: u32) {
         }
     }
     assert_eq!(raw.csr(), row.cv_csr.unwrap());
-    assert_eq!(filt.csr(), expected, "cap {cap}");
+    assert_eq!(filt.csr(), expected, "cap {cap} floor {floor:?}");
 }
 
 /// With explicit validation runs, the final mixtures are fitted on the training runs only:

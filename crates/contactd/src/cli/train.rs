@@ -53,6 +53,12 @@ pub struct Args {
     /// cheapest filter; each stage costs a few nanoseconds per sample).
     #[arg(long, value_delimiter = ',', default_value = "1,16,64,256,1024")]
     pub stage_caps: Vec<u32>,
+    /// Emission floors (nats) the filter search tries besides none, e.g. `20,10,5,2`: each
+    /// phase's log-likelihood enters as at least the best phase's minus the floor, so a run
+    /// that leaves the training range cannot veto a phase forever. Default: none tried (on the
+    /// bundled runs cross-validation rejects every floor; docs/bench/classifier.md).
+    #[arg(long, value_delimiter = ',')]
+    pub floors: Vec<f64>,
     /// Use the training sample fractions as priors instead of equal priors.
     #[arg(long)]
     pub trained_priors: bool,
@@ -126,6 +132,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PriorKind::Equal
         },
         stage_cap_grid: args.stage_caps,
+        floor_grid: std::iter::once(None)
+            .chain(args.floors.iter().map(|&c| Some(c)))
+            .collect(),
         feature_sets: if args.features.is_empty() {
             FeatureSet::ALL.to_vec()
         } else {
@@ -205,7 +214,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{failed} configurations failed to fit (see the report)");
     }
     println!(
-        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e} {}, tempering {})",
+        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e} {}, tempering {}, floor {})",
         report.selected,
         pct(report.selected_cv_csr),
         pct(report.selected_cv_csr_filtered),
@@ -213,7 +222,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.filter.total_stages(),
         report.filter.leak,
         report.filter.leak_mode,
-        report.filter.tempering
+        report.filter.tempering,
+        report.filter.floor_label()
     );
     for w in &report.warnings {
         println!("warning: {w}");
