@@ -346,6 +346,31 @@ fn training_on_a_folder_with_one_corrupt_csv_names_that_file() {
     assert!(!model.exists(), "a model was written");
 }
 
+#[test]
+fn training_with_a_negative_emission_floor_names_the_setting() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let runs = dir.path().join("runs");
+    std::fs::create_dir(&runs).expect("mkdir");
+    write(&runs, "a.csv", short_csv());
+    let model = dir.path().join("model.json");
+    fails_with(
+        &[
+            "train",
+            "--train",
+            s(&runs),
+            "--out",
+            s(&model),
+            "--m",
+            "1",
+            "--floors",
+            "5,-1",
+            "--quiet",
+        ],
+        &["floor_grid", "-1"],
+    );
+    assert!(!model.exists(), "a model was written");
+}
+
 // --- MCAP ----------------------------------------------------------------------------------
 
 fn small_mcap(dir: &Path) -> (PathBuf, usize) {
