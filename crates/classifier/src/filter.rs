@@ -452,6 +452,13 @@ impl ForwardFilter {
         &self.belief[..self.n]
     }
 
+    /// [`ForwardFilter::belief`] padded with zeros to [`MAX_PHASES`]: a fixed-size copy, where
+    /// copying `n` values would be a `memcpy` call per sample.
+    #[inline(always)]
+    pub fn belief_padded(&self) -> &[f64; MAX_PHASES] {
+        &self.belief
+    }
+
     fn update_belief(&mut self) {
         for j in 0..self.n {
             let s: f64 = self.alpha[self.start[j]..self.start[j + 1]].iter().sum();
@@ -535,7 +542,11 @@ impl ForwardFilter {
             let x = &shifted[c..c + 4];
             emis[c..c + 4].copy_from_slice(&contactd_gmm::exp_nonpos4([x[0], x[1], x[2], x[3]]));
         }
-        self.step_emissions(&emis, out)
+        if !self.step_emissions(&emis) {
+            return false;
+        }
+        out[..n].copy_from_slice(&self.belief[..n]);
+        true
     }
 
     /// The exponent of phase `j`'s tempered emission, `τ max(l_j − max_k l_k, −C)`, or `-inf` for a
@@ -559,12 +570,12 @@ impl ForwardFilter {
 
     /// [`ForwardFilter::step`] from the emissions `exp(emission_exponent(l_j, max))` (length ≥
     /// `n`; the best phase's is 1), for a caller that takes these exponentials together with
-    /// others. Returns `false` (state untouched) when a slice is too short or no emission is
-    /// positive.
+    /// others; the posterior is then [`ForwardFilter::belief_padded`]. Returns `false` (state
+    /// untouched) when the slice is too short or no emission is positive.
     #[inline(always)]
-    pub fn step_emissions(&mut self, emis: &[f64], out: &mut [f64]) -> bool {
+    pub fn step_emissions(&mut self, emis: &[f64]) -> bool {
         let n = self.n;
-        if emis.len() < n || out.len() < n || !emis[..n].iter().any(|&e| e > 0.0) {
+        if emis.len() < n || !emis[..n].iter().any(|&e| e > 0.0) {
             return false;
         }
         let mut mass = if self.started {
@@ -611,7 +622,6 @@ impl ForwardFilter {
             }
         }
         self.started = true;
-        out[..n].copy_from_slice(&self.belief[..n]);
         true
     }
 

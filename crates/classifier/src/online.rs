@@ -176,22 +176,19 @@ impl OnlineClassifier {
             z += e[k];
         }
         let inv = 1.0 / z;
-        for k in 0..n {
-            out.posterior[k] = e[k] * inv;
-        }
-        for k in n..MAX_PHASES {
-            out.posterior[k] = 0.0;
-            out.posterior_filtered[k] = 0.0;
-        }
-        out.log_likelihood = ll;
-        for v in &mut out.log_likelihood[n..] {
-            *v = 0.0;
+        // Whole fixed-size arrays with selects: zeroing or copying `n` of them would be a
+        // `memset` or `memcpy` call each.
+        for k in 0..MAX_PHASES {
+            let used = k < n;
+            out.posterior[k] = if used { e[k] * inv } else { 0.0 };
+            out.log_likelihood[k] = if used { ll[k] } else { 0.0 };
         }
         let (d, m) = best_two(&lp[..n]);
         out.decision = d as u8;
         out.margin = m.min(MARGIN_CAP);
-        self.filter
-            .step_emissions(&e[n..2 * n], &mut out.posterior_filtered[..n]);
+        self.filter.step_emissions(&e[n..2 * n]);
+        // Zero beyond `n`.
+        out.posterior_filtered = *self.filter.belief_padded();
         let (df, mf) = best_two_of_ln(&out.posterior_filtered[..n]);
         out.decision_filtered = df as u8;
         out.margin_filtered = mf.min(MARGIN_CAP);
