@@ -166,6 +166,13 @@ impl Naive {
     }
 }
 
+/// The next sample index, wrapping at `len`: a predicted branch, where `i % len` would put a
+/// 64-bit division (tens of cycles) into every measured iteration.
+#[inline(always)]
+fn next(i: usize, len: usize) -> usize {
+    if i + 1 == len { 0 } else { i + 1 }
+}
+
 fn bench(c: &mut Criterion) {
     let runs = runs();
     let test: Vec<[f64; 6]> = runs[3].wrench.clone();
@@ -178,8 +185,8 @@ fn bench(c: &mut Criterion) {
         let mut i = 0usize;
         g.bench_function("contactd (step + filter)", |b| {
             b.iter(|| {
-                clf.step(black_box(&test[i % test.len()]), &mut out);
-                i += 1;
+                clf.step(black_box(&test[i]), &mut out);
+                i = next(i, test.len());
                 black_box(out.decision_filtered)
             })
         });
@@ -187,8 +194,8 @@ fn bench(c: &mut Criterion) {
         let mut j = 0usize;
         g.bench_function("naive peer", |b| {
             b.iter(|| {
-                let r = naive.step(black_box(&test[j % test.len()]));
-                j += 1;
+                let r = naive.step(black_box(&test[j]));
+                j = next(j, test.len());
                 black_box(r)
             })
         });
@@ -210,8 +217,8 @@ fn bench(c: &mut Criterion) {
         );
         g.bench_function(name, |b| {
             b.iter(|| {
-                clf.step(black_box(&test[i % test.len()]), &mut out);
-                i += 1;
+                clf.step(black_box(&test[i]), &mut out);
+                i = next(i, test.len());
                 black_box(out.decision_filtered)
             })
         });

@@ -472,7 +472,14 @@ impl ForwardFilter {
     /// the previous phase's last stage passes on.
     #[inline(always)]
     fn predict(&mut self) -> [f64; MAX_PHASES] {
-        let n = self.n;
+        self.predict_n(self.n)
+    }
+
+    /// [`ForwardFilter::predict`] with the phase count `n` (= `self.n`) passed in, so that a
+    /// caller that knows it at compile time gets the per-phase loops unrolled.
+    #[inline(always)]
+    fn predict_n(&mut self, n: usize) -> [f64; MAX_PHASES] {
+        debug_assert_eq!(n, self.n);
         // Per phase: the share that stays in the chain, and the leak flowing into its first
         // stage.
         let mut keep = [1.0 - self.leak; MAX_PHASES];
@@ -574,12 +581,18 @@ impl ForwardFilter {
     /// untouched) when the slice is too short or no emission is positive.
     #[inline(always)]
     pub fn step_emissions(&mut self, emis: &[f64]) -> bool {
-        let n = self.n;
-        if emis.len() < n || !emis[..n].iter().any(|&e| e > 0.0) {
+        self.step_emissions_n(self.n, emis)
+    }
+
+    /// [`ForwardFilter::step_emissions`] with the phase count `n` (= `self.n`) passed in (see
+    /// [`ForwardFilter::predict_n`]).
+    #[inline(always)]
+    pub(crate) fn step_emissions_n(&mut self, n: usize, emis: &[f64]) -> bool {
+        if n != self.n || emis.len() < n || !emis[..n].iter().any(|&e| e > 0.0) {
             return false;
         }
         let mut mass = if self.started {
-            self.predict()
+            self.predict_n(n)
         } else {
             // The initial belief sits in each phase's first stage.
             self.next.copy_from_slice(&self.initial);

@@ -117,7 +117,20 @@ impl OnlineClassifier {
     /// build would then run them in the baseline build.
     #[inline(always)]
     fn step_portable(&mut self, wrench: &[f64; 6], out: &mut Output) {
-        let n = self.n;
+        // Five phases (the paper's, and the bundled runs') get a build with the count known at
+        // compile time, so that the many small per-phase loops unroll: a third fewer
+        // instructions per sample. Same operations in the same order either way.
+        if self.n == 5 {
+            self.step_n::<5>(wrench, out);
+        } else {
+            self.step_n::<0>(wrench, out);
+        }
+    }
+
+    /// The step for `N` phases (`N = 0`: the count of the model, at run time).
+    #[inline(always)]
+    fn step_n<const N: usize>(&mut self, wrench: &[f64; 6], out: &mut Output) {
+        let n = if N == 0 { self.n } else { N };
         out.n_phases = n as u8;
         if !is_finite(wrench) {
             out.valid = false;
@@ -186,7 +199,7 @@ impl OnlineClassifier {
         let (d, m) = best_two(&lp[..n]);
         out.decision = d as u8;
         out.margin = m.min(MARGIN_CAP);
-        self.filter.step_emissions(&e[n..2 * n]);
+        self.filter.step_emissions_n(n, &e[n..2 * n]);
         // Zero beyond `n`.
         out.posterior_filtered = *self.filter.belief_padded();
         let (df, mf) = best_two_of_ln(&out.posterior_filtered[..n]);
@@ -276,7 +289,8 @@ mod tests {
     }
 
     /// Both bundled models (full covariances with duration chains, diagonal ones) over a test
-    /// run with bad samples mixed in: the AVX2 build gives exactly the baseline build's bits.
+    /// run with bad samples mixed in: the AVX2 build gives exactly the baseline build's bits,
+    /// and so does the build for a phase count known only at run time.
     #[cfg(target_arch = "x86_64")]
     #[test]
     #[allow(unsafe_code)]
@@ -293,8 +307,11 @@ mod tests {
             let run = &contactd_recording::load_runs(&[path]).expect("bundled run")[0];
             assert!(run.wrench.len() > 5000, "{material}: a whole run");
             let mut base = OnlineClassifier::new(&model);
+            assert_eq!(base.n_phases(), 5);
             let mut avx2 = base.clone();
-            let (mut ob, mut oa) = (Output::default(), Output::default());
+            let mut any_n = base.clone();
+            let (mut ob, mut oa, mut on) =
+                (Output::default(), Output::default(), Output::default());
             for (i, w) in run.wrench.iter().enumerate() {
                 let mut w = *w;
                 if i % 997 == 500 {
@@ -303,7 +320,10 @@ mod tests {
                 base.step_portable(&w, &mut ob);
                 // SAFETY: AVX2 is available (checked above).
                 unsafe { avx2.step_avx2(&w, &mut oa) };
+                // The build for a phase count known only at run time.
+                any_n.step_n::<0>(&w, &mut on);
                 assert_eq!(bits(&ob), bits(&oa), "{material} sample {i}");
+                assert_eq!(bits(&ob), bits(&on), "{material} sample {i}, N = 0");
             }
         }
     }
