@@ -329,20 +329,17 @@ fn training_on_a_folder_with_one_corrupt_csv_names_that_file() {
         "b.csv",
         "t,fx,fy,fz,tx,ty,tz,phase\n0,1,2,3,4,5,6,1\n0.01,1,2,3,4,5\n",
     );
-    let model = dir.path().join("model.json");
-    fails_with(
-        &[
-            "train",
-            "--train",
-            s(&runs),
-            "--out",
-            s(&model),
-            "--m",
-            "1",
-            "--quiet",
-        ],
-        &[&format!("{}:3:", bad.display())],
-    );
+    training_fails_with(dir.path(), &runs, &[], &[&format!("{}:3:", bad.display())]);
+}
+
+/// `contactd train --m 1` on `runs` with `extra` arguments fails naming `expect`, and writes no
+/// model.
+fn training_fails_with(dir: &Path, runs: &Path, extra: &[&str], expect: &[&str]) {
+    let model = dir.join("model.json");
+    let mut args = vec!["train", "--train", s(runs), "--out", s(&model), "--m", "1"];
+    args.extend_from_slice(extra);
+    args.push("--quiet");
+    fails_with(&args, expect);
     assert!(!model.exists(), "a model was written");
 }
 
@@ -352,23 +349,12 @@ fn training_with_a_negative_emission_floor_names_the_setting() {
     let runs = dir.path().join("runs");
     std::fs::create_dir(&runs).expect("mkdir");
     write(&runs, "a.csv", short_csv());
-    let model = dir.path().join("model.json");
-    fails_with(
-        &[
-            "train",
-            "--train",
-            s(&runs),
-            "--out",
-            s(&model),
-            "--m",
-            "1",
-            "--floors",
-            "5,-1",
-            "--quiet",
-        ],
+    training_fails_with(
+        dir.path(),
+        &runs,
+        &["--floors", "5,-1"],
         &["floor_grid", "-1"],
     );
-    assert!(!model.exists(), "a model was written");
 }
 
 // --- MCAP ----------------------------------------------------------------------------------
