@@ -118,7 +118,7 @@ impl OnlineClassifier {
     #[inline(always)]
     fn step_portable(&mut self, wrench: &[f64; 6], out: &mut Output) {
         // Five phases (the paper's, and the bundled runs') get a build with the count known at
-        // compile time, so that the many small per-phase loops unroll: a third fewer
+        // compile time, so that the many small per-phase loops unroll: a quarter fewer
         // instructions per sample. Same operations in the same order either way.
         if self.n == 5 {
             self.step_n::<5>(wrench, out);
