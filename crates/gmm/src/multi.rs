@@ -164,43 +164,64 @@ impl MultiScorer {
 /// Each mixture's log-sum-exp over its slots `ranges[k]` of `scratch` into `out[k]` (general
 /// component counts): the slots are shifted by the mixture's maximum (contiguous ranges, no
 /// lookups), every slot is exponentiated four at a time (padding stays -inf and gives 0), then
-/// one sum and one logarithm per mixture.
+/// one sum and one logarithm per mixture. The sum is `1 + Σ` over the slots other than the
+/// (first) maximum, whose exponential is exactly 1: that slot is set to -inf before the
+/// exponentials, so it adds an exact 0 in its place.
 #[inline(always)]
 fn lse_ranges(ranges: &[(usize, usize)], scratch: &mut [f64], out: &mut [f64]) {
     for (k, &(a, b)) in ranges.iter().enumerate() {
         let v = &mut scratch[a..b];
-        let mut m = f64::NEG_INFINITY;
-        for &x in v.iter() {
-            m = if x > m { x } else { m };
-        }
+        let (m, best) = max_and_index(v);
         out[k] = m;
         if m.is_finite() {
             v.iter_mut().for_each(|x| *x -= m);
+            v[best] = f64::NEG_INFINITY;
         }
     }
     for chunk in scratch.chunks_exact_mut(LANES) {
         let e = exp_nonpos_lanes([chunk[0], chunk[1], chunk[2], chunk[3]]);
         chunk.copy_from_slice(&e);
     }
-    // Sums (each ≥ 1: the maximum contributes exp(0)), then their logarithms four at a time.
+    // Sums (each ≥ 1), then their logarithms four at a time.
     for first in (0..out.len()).step_by(LANES) {
         let count = (out.len() - first).min(LANES);
         let mut sums = [1.0; LANES];
         for l in 0..count {
             let (a, b) = ranges[first + l];
-            sums[l] = scratch[a..b].iter().sum();
+            let mut s = 1.0;
+            for &e in &scratch[a..b] {
+                s += e;
+            }
+            sums[l] = s;
         }
         add_logs(&mut out[first..first + count], sums);
     }
 }
 
+/// The maximum of `v` (NaN counts as -inf; -inf for an empty or all -inf `v`) and the index of
+/// its first occurrence (0 when there is none).
+#[inline(always)]
+fn max_and_index(v: &[f64]) -> (f64, usize) {
+    let (mut m, mut i) = (f64::NEG_INFINITY, 0);
+    for c in 0..v.len() {
+        if v[c] > m {
+            m = v[c];
+            i = c;
+        }
+    }
+    (m, i)
+}
+
 /// [`lse_ranges`] when every mixture has `M` components (mixture `k` in slots `kM..(k+1)M`),
-/// unrolled; the same operations in the same order. With `M = 1` the log-sum-exp is the slot
-/// itself (`exp(0) = 1` and `ln 1 = 0` exactly), so no exponential or logarithm is taken.
+/// unrolled; the same result bit for bit. Only the `M − 1` slots other than each mixture's
+/// maximum are exponentiated: they are gathered, in order, into the first `n(M − 1)` slots,
+/// so five mixtures of three components take three four-lane exponentials instead of four.
+/// With `M = 1` the log-sum-exp is the slot itself (`ln 1 = 0` exactly), so no exponential or
+/// logarithm is taken.
 #[inline(always)]
 fn lse_uniform<const M: usize>(scratch: &mut [f64], out: &mut [f64]) {
     let n = out.len();
-    if scratch.len() < n * M {
+    if M == 0 || scratch.len() < n * M {
         return;
     }
     if M == 1 {
@@ -214,20 +235,27 @@ fn lse_uniform<const M: usize>(scratch: &mut [f64], out: &mut [f64]) {
         }
         return;
     }
+    let o = M - 1;
     for k in 0..n {
-        let v = &mut scratch[k * M..(k + 1) * M];
-        let mut m = f64::NEG_INFINITY;
-        for c in 0..M {
-            m = if v[c] > m { v[c] } else { m };
-        }
+        // Read the mixture's slots before writing its others: slot `k·o + j` never lies
+        // beyond slot `k·M + j`, so nothing unread is overwritten.
+        let mut v = [0.0; M];
+        v.copy_from_slice(&scratch[k * M..(k + 1) * M]);
+        let (m, best) = max_and_index(&v);
         out[k] = m;
-        if m.is_finite() {
-            for c in 0..M {
-                v[c] -= m;
-            }
+        // Shifting by a non-finite maximum is skipped, as on the general path.
+        let shift = if m.is_finite() { m } else { 0.0 };
+        for j in 0..o {
+            let x = if j < best { v[j] } else { v[j + 1] };
+            scratch[k * o + j] = x - shift;
         }
     }
-    for c in (0..(n * M).div_ceil(LANES) * LANES).step_by(LANES) {
+    let used = n * o;
+    let padded = used.div_ceil(LANES) * LANES;
+    for c in used..padded.min(scratch.len()) {
+        scratch[c] = f64::NEG_INFINITY;
+    }
+    for c in (0..padded).step_by(LANES) {
         let x = &scratch[c..c + LANES];
         let e = exp_nonpos_lanes([x[0], x[1], x[2], x[3]]);
         scratch[c..c + LANES].copy_from_slice(&e);
@@ -236,10 +264,10 @@ fn lse_uniform<const M: usize>(scratch: &mut [f64], out: &mut [f64]) {
         let count = (n - first).min(LANES);
         let mut sums = [1.0; LANES];
         for l in 0..count {
-            let v = &scratch[(first + l) * M..(first + l + 1) * M];
-            let mut s = v[0];
-            for c in 1..M {
-                s += v[c];
+            let v = &scratch[(first + l) * o..(first + l + 1) * o];
+            let mut s = 1.0;
+            for j in 0..o {
+                s += v[j];
             }
             sums[l] = s;
         }
