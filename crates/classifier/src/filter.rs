@@ -370,6 +370,8 @@ pub struct ForwardFilter {
     /// Phase marginals of the belief (`Σ_s alpha[s] · scale[j]`).
     belief: [f64; MAX_PHASES],
     started: bool,
+    /// Every phase has a single stage (then stage `j` is phase `j`).
+    single_stages: bool,
 }
 
 impl ForwardFilter {
@@ -423,6 +425,7 @@ impl ForwardFilter {
             initial,
             belief: [0.0; MAX_PHASES],
             started: false,
+            single_stages: total == n,
         };
         f.update_belief();
         f
@@ -492,6 +495,9 @@ impl ForwardFilter {
                 acc += self.forward_share[j] * self.belief[j];
             }
         }
+        if self.single_stages {
+            return self.predict_single_stages(n, &keep, &inflow);
+        }
         let mut mass = [0.0; MAX_PHASES];
         let mut carry = 0.0;
         for j in 0..n {
@@ -513,6 +519,30 @@ impl ForwardFilter {
                 dst[s] = flush(k_stay * here[s] + k_go * before[s]);
             }
             let leaving = src[len - 1] * self.scale[j] * go;
+            mass[j] = flush(keep[j] * (self.belief[j] - leaving) + carry + inflow[j]);
+            carry = keep[j] * leaving;
+        }
+        mass
+    }
+
+    /// [`ForwardFilter::predict_n`] when every phase has a single stage (geometric durations:
+    /// stage `j` is phase `j`), the same arithmetic without the per-phase slices and stage
+    /// loops, which cost more than the arithmetic here (test `single_stages_match_the_chain_code`).
+    #[inline(always)]
+    fn predict_single_stages(
+        &mut self,
+        n: usize,
+        keep: &[f64; MAX_PHASES],
+        inflow: &[f64; MAX_PHASES],
+    ) -> [f64; MAX_PHASES] {
+        let (src, dst) = (&self.alpha[..n], &mut self.next[..n]);
+        let mut mass = [0.0; MAX_PHASES];
+        let mut carry = 0.0;
+        for j in 0..n {
+            let go = 1.0 - self.stay[j];
+            let k_stay = keep[j] * self.stay[j] * self.scale[j];
+            dst[j] = flush(k_stay * src[j] + carry + inflow[j]);
+            let leaving = src[j] * self.scale[j] * go;
             mass[j] = flush(keep[j] * (self.belief[j] - leaving) + carry + inflow[j]);
             carry = keep[j] * leaving;
         }
@@ -1005,6 +1035,45 @@ mod tests {
                     }
                     let s: f64 = out[..n].iter().sum();
                     assert!((s - 1.0).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    /// With one stage per phase the filter takes its own prediction code; it gives the chain
+    /// code's bits, with both leak modes, through missing samples and a reset.
+    #[test]
+    fn single_stages_match_the_chain_code() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        for n in 1..=MAX_PHASES {
+            for mode in [LeakMode::Any, LeakMode::Forward] {
+                let mut p = params(n, &mut rng);
+                p.leak_mode = mode;
+                let mut fast = ForwardFilter::new(&p);
+                assert!(fast.single_stages);
+                let mut chain = fast.clone();
+                chain.single_stages = false;
+                let (mut a, mut b) = ([0.0; MAX_PHASES], [0.0; MAX_PHASES]);
+                for t in 0..400 {
+                    let ll: Vec<f64> = (0..n).map(|_| rng.random_range(-30.0..0.0)).collect();
+                    match t {
+                        150 => {
+                            fast.skip(7);
+                            chain.skip(7);
+                        }
+                        300 => {
+                            fast.reset();
+                            chain.reset();
+                        }
+                        _ => {}
+                    }
+                    assert!(fast.step(&ll, &mut a));
+                    assert!(chain.step(&ll, &mut b));
+                    assert_eq!(
+                        a.map(f64::to_bits),
+                        b.map(f64::to_bits),
+                        "n={n} {mode} t={t}"
+                    );
                 }
             }
         }
