@@ -26,27 +26,52 @@ pub enum FeatureSet {
     /// physics is the same whichever way the lateral force points; which way it points depends
     /// on where the hole happens to be, which varies from run to run.
     AxisInvariant,
+    /// The axis invariants with the twist torque `tz` replaced by the force magnitude `|f|`:
+    /// `|f_xy|, fz, |t_xy|, |f|, f_xy · t_xy, f_xy × t_xy`. The round rubber peg cannot twist,
+    /// so `tz` carries no contact physics, only sensor noise and bias drift, which differ from
+    /// run to run; `|f|` is redundant with the first two but not linearly, so the mixtures do
+    /// not get a degenerate channel.
+    NoTwist,
 }
 
 impl FeatureSet {
-    /// Both sets, in order of preference on equal CV scores (the paper's first).
-    pub const ALL: [FeatureSet; 2] = [FeatureSet::Wrench, FeatureSet::AxisInvariant];
+    /// Every set, in order of preference on equal CV scores (the paper's first).
+    pub const ALL: [FeatureSet; 3] = [
+        FeatureSet::Wrench,
+        FeatureSet::AxisInvariant,
+        FeatureSet::NoTwist,
+    ];
 
     /// Maps a tared wrench to the features in place.
     #[inline]
     pub fn apply(self, x: &mut [f64; DIM]) {
-        if self == FeatureSet::AxisInvariant {
-            let [fx, fy, fz, tx, ty, tz] = *x;
-            // `sqrt` of the sum rather than `hypot`: several times faster, and a wrench large
-            // enough to overflow the square (1e154 N) gives +inf, which the scorer rejects.
-            *x = [
-                (fx * fx + fy * fy).sqrt(),
-                fz,
-                (tx * tx + ty * ty).sqrt(),
-                tz,
-                fx * tx + fy * ty,
-                fx * ty - fy * tx,
-            ];
+        // `sqrt` of the sum rather than `hypot`: several times faster, and a wrench large
+        // enough to overflow the square (1e154 N) gives +inf, which the scorer rejects.
+        match self {
+            FeatureSet::Wrench => {}
+            FeatureSet::AxisInvariant => {
+                let [fx, fy, fz, tx, ty, tz] = *x;
+                *x = [
+                    (fx * fx + fy * fy).sqrt(),
+                    fz,
+                    (tx * tx + ty * ty).sqrt(),
+                    tz,
+                    fx * tx + fy * ty,
+                    fx * ty - fy * tx,
+                ];
+            }
+            FeatureSet::NoTwist => {
+                let [fx, fy, fz, tx, ty, _] = *x;
+                let fxy2 = fx * fx + fy * fy;
+                *x = [
+                    fxy2.sqrt(),
+                    fz,
+                    (tx * tx + ty * ty).sqrt(),
+                    (fxy2 + fz * fz).sqrt(),
+                    fx * tx + fy * ty,
+                    fx * ty - fy * tx,
+                ];
+            }
         }
     }
 }
@@ -56,6 +81,7 @@ impl std::fmt::Display for FeatureSet {
         f.write_str(match self {
             FeatureSet::Wrench => "wrench",
             FeatureSet::AxisInvariant => "axis-invariant",
+            FeatureSet::NoTwist => "no-twist",
         })
     }
 }
@@ -66,8 +92,9 @@ impl std::str::FromStr for FeatureSet {
         match s {
             "wrench" => Ok(FeatureSet::Wrench),
             "axis-invariant" => Ok(FeatureSet::AxisInvariant),
+            "no-twist" => Ok(FeatureSet::NoTwist),
             _ => Err(format!(
-                "{s:?} is not a feature set (wrench, axis-invariant)"
+                "{s:?} is not a feature set (wrench, axis-invariant, no-twist)"
             )),
         }
     }
@@ -331,6 +358,57 @@ mod tests {
         let mut m = [w[0], -w[1], w[2], w[3], -w[4], w[5]];
         FeatureSet::AxisInvariant.apply(&mut m);
         assert!((m[5] + base[5]).abs() < 1e-12 && (m[4] - base[4]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn no_twist_ignores_tz_and_does_not_change_when_the_tool_turns_about_z() {
+        let w = [1.5, -2.0, 9.0, 0.12, 0.07, -0.01];
+        let mut base = w;
+        FeatureSet::NoTwist.apply(&mut base);
+        assert!((base[0] - 2.5).abs() < 1e-12); // |(1.5, -2)|
+        assert_eq!(base[1], 9.0);
+        assert!((base[3] - (2.5f64 * 2.5 + 81.0).sqrt()).abs() < 1e-12); // |f|
+        // The other invariants are the axis invariants' own.
+        let mut inv = w;
+        FeatureSet::AxisInvariant.apply(&mut inv);
+        for (d, e) in [(0, 0), (1, 1), (2, 2), (4, 4), (5, 5)] {
+            assert_eq!(base[d], inv[e], "channel {d}");
+        }
+        // Any twist torque (noise, drift) leaves every channel as it is.
+        for tz in [0.0, 0.3, -1e3, 1e-9] {
+            let mut x = [w[0], w[1], w[2], w[3], w[4], tz];
+            FeatureSet::NoTwist.apply(&mut x);
+            assert_eq!(x, base, "tz = {tz}");
+        }
+        for a in [0.3, 1.0, 2.5, -1.7] {
+            let mut r = rotated(w, a);
+            FeatureSet::NoTwist.apply(&mut r);
+            for d in 0..DIM {
+                assert!((r[d] - base[d]).abs() < 1e-12, "channel {d} at {a} rad");
+            }
+        }
+    }
+
+    #[test]
+    fn no_twist_is_finite_for_wrenches_a_sensor_can_give() {
+        for w in [
+            [0.0; DIM],
+            [-0.0, 0.0, -0.0, 0.0, -0.0, 0.0],
+            [5e-324, -5e-324, 1e-3, 0.0, 1e-300, f64::MAX],
+            [1e100, -1e100, 1e100, 1e50, -1e50, 1e100],
+            [0.0, 0.0, -3.0, 0.0, 0.0, 0.2],
+        ] {
+            let mut x = w;
+            FeatureSet::NoTwist.apply(&mut x);
+            assert!(x.iter().all(|v| v.is_finite()), "{w:?} -> {x:?}");
+            assert!(x[0] >= 0.0 && x[2] >= 0.0, "{x:?}");
+            assert!(x[3] >= x[0].max(x[1].abs()) * (1.0 - 1e-12), "{x:?}");
+        }
+        // Like the axis invariants, a wrench whose squares overflow (1e154 N) gives a
+        // non-finite feature, which the scorer rejects.
+        let mut huge = [1e200, 0.0, 0.0, 0.0, 0.0, 0.0];
+        FeatureSet::NoTwist.apply(&mut huge);
+        assert!(!huge[3].is_finite());
     }
 
     #[test]

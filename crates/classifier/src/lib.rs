@@ -57,5 +57,5 @@ pub use online::{MARGIN_CAP, OnlineClassifier, Output, classify_run};
 pub const MAX_PHASES: usize = 8;
 // The per-sample softmax and filter take their exponentials four phases at a time.
 const _: () = assert!(MAX_PHASES.is_multiple_of(4));
-/// Feature dimension: the wrench fx fy fz tx ty tz, or its six axis invariants.
+/// Feature dimension: the wrench fx fy fz tx ty tz, or six features computed from it.
 pub const DIM: usize = 6;

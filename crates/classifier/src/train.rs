@@ -7,7 +7,7 @@
 //! on its own fitting runs only; test runs are not an argument here at all. For each
 //! configuration and fold the held-out log-likelihoods are computed once, and the geometric
 //! filter grid (leak × tempering) is scored on them. The best configuration wins (ties → smaller
-//! M, then full before diag, then the wrench before its axis invariants, then smaller
+//! M, then full before diag, then the feature sets in [`FeatureSet::ALL`] order, then smaller
 //! `reg_covar`); its fold mixtures are kept, and the whole filter grid (stage cap × leak mode ×
 //! leak × tempering, duration chains from each fold's own runs) is scored on their held-out
 //! log-likelihoods, so the filter parameters come from the same cross-validation.
@@ -177,7 +177,7 @@ impl TrainConfig {
             return bad(
                 "feature_sets",
                 format!("{:?}", self.feature_sets),
-                "at least one of wrench, axis-invariant, each once",
+                "at least one of wrench, axis-invariant, no-twist, each once",
             );
         }
         if self.covariances.is_empty() {
@@ -721,8 +721,8 @@ fn priors(kind: PriorKind, fractions: &[f64]) -> Vec<f64> {
     }
 }
 
-/// The selection key: better score first, then smaller M, full before diag, the wrench before
-/// its invariants, smaller reg.
+/// The selection key: better score first, then smaller M, full before diag, the feature sets in
+/// [`FeatureSet::ALL`] order, smaller reg.
 fn better(a: &CvRow, b: &CvRow, by: SelectBy) -> bool {
     let score = |r: &CvRow| match by {
         SelectBy::Raw => r.cv_csr,

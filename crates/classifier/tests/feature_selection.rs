@@ -1,5 +1,5 @@
 //! Cross-validation chooses the feature set: where the lateral force's direction changes from
-//! run to run, the axis invariants generalise and the wrench does not.
+//! run to run, the axis invariants (either set of them) generalise and the wrench does not.
 
 mod common;
 
@@ -37,13 +37,19 @@ fn cv_picks_the_axis_invariants_when_runs_differ_by_a_turn_about_z() {
             .filter_map(|r| r.cv_csr)
             .fold(0.0, f64::max)
     };
-    let (wrench, invariant) = (best(FeatureSet::Wrench), best(FeatureSet::AxisInvariant));
+    // Both invariant sets (with tz, and with |f| in its place) are unchanged by the turns.
+    let wrench = best(FeatureSet::Wrench);
+    let invariant = best(FeatureSet::AxisInvariant).max(best(FeatureSet::NoTwist));
     assert!(
         invariant > wrench + 0.03,
         "CV CSR: wrench {wrench}, invariants {invariant}"
     );
-    assert_eq!(model.config().features, FeatureSet::AxisInvariant);
-    assert_eq!(model.scaling().features, FeatureSet::AxisInvariant);
+    let chosen = model.config().features;
+    assert!(
+        matches!(chosen, FeatureSet::AxisInvariant | FeatureSet::NoTwist),
+        "{chosen}"
+    );
+    assert_eq!(model.scaling().features, chosen);
     let ev = evaluate_with(&model, &runs[4..], &EvalOptions::default()).unwrap();
     assert!(ev.csr > 0.8, "raw CSR {}", ev.csr);
 

@@ -35,8 +35,9 @@ pub struct Args {
     #[arg(long, requires = "m", default_value_t = 1e-4)]
     pub reg_covar: f64,
     /// Feature sets cross-validation chooses from: `wrench` (the paper's 6-D wrench) and
-    /// `axis-invariant` (its six invariants under rotation about the tool z axis); default
-    /// both. With --m, at most one (default wrench).
+    /// `axis-invariant` (its six invariants under rotation about the tool z axis) and
+    /// `no-twist` (those invariants with the twist torque tz, noise and drift on a round
+    /// peg, replaced by |f|); default all. With --m, at most one (default wrench).
     #[arg(long, value_delimiter = ',')]
     pub features: Vec<FeatureSet>,
     /// Search the whole M × covariance × reg grid instead of the staged search.

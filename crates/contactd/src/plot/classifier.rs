@@ -69,6 +69,7 @@ fn curve_colours(f: FeatureSet) -> (RGBColor, RGBColor) {
     match f {
         FeatureSet::Wrench => (BLUE, RED),
         FeatureSet::AxisInvariant => (RGBColor(0, 150, 170), RGBColor(200, 0, 170)),
+        FeatureSet::NoTwist => (RGBColor(0, 140, 0), RGBColor(230, 130, 0)),
     }
 }
 
