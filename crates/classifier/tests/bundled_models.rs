@@ -15,8 +15,9 @@ fn load(material: &str) -> Model {
 
 #[test]
 fn bundled_models_score_on_their_held_out_run() {
-    // Floors a little under the figures in docs/benchmarks.md (classifier section) (run 04 alone).
-    for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.93), ("shore30", 0.66, 0.75)] {
+    // Floors a little under run 04's figures in docs/benchmarks.md (classifier section: shore6
+    // 94.2 / 98.0 %, shore30 86.0 / 90.9 %), so that a retrained model that got worse fails.
+    for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.97), ("shore30", 0.85, 0.90)] {
         let model = load(material);
         assert_eq!(model.n_phases(), 5);
         let report = model.provenance().report.as_ref().unwrap();
