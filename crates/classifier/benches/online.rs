@@ -9,30 +9,19 @@
 //!
 //! `cargo bench -p contactd-classifier --bench online`
 
-use contactd_classifier::train::{Search, TrainConfig, train};
-use contactd_classifier::{Covariance, MixtureConfig, Model, OnlineClassifier, Output};
+use contactd_classifier::{Model, OnlineClassifier, Output};
 use contactd_recording::Run;
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::path::PathBuf;
+
+mod shared;
 
 fn runs() -> Vec<Run> {
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sim/runs/shore30");
     let shared = PathBuf::from("/work/shared/recordings/shore30");
     let dir = if repo.is_dir() { repo } else { shared };
     contactd_recording::load_runs(&[dir]).expect("bundled runs")
-}
-
-fn model(runs: &[Run], m: usize) -> Model {
-    let cfg = TrainConfig {
-        fixed: Some(MixtureConfig::wrench(m, Covariance::Full, 1e-3)),
-        search: Search::Grid,
-        stage_cap_grid: vec![1],
-        max_iter: 50,
-        max_fit_samples: 3000,
-        ..TrainConfig::default()
-    };
-    train(&cfg, &runs[..3], None).expect("training").0
 }
 
 /// One component: weight, mean, inverse covariance, normaliser.
@@ -177,7 +166,7 @@ fn bench(c: &mut Criterion) {
     let runs = runs();
     let test: Vec<[f64; 6]> = runs[3].wrench.clone();
     for m in [3usize, 20] {
-        let model = model(&runs, m);
+        let model = shared::bench_model(&runs, m).expect("training");
         assert_eq!(model.n_phases(), 5);
         let mut g = c.benchmark_group(format!("classify_5_phases_M{m}"));
         let mut clf = OnlineClassifier::new(&model);

@@ -1,7 +1,6 @@
 //! Runs `OnlineClassifier::step` over bundled shore30 run 04 for instruction counting and
 //! best-of-batches timing: the per-sample figures in `docs/bench/classifier.md` that are not
-//! criterion's. The model is the online bench's (M components, full, 5 phases, one filter
-//! stage per phase, trained on runs 00–02, one thread: deterministic).
+//! criterion's. The model is the online bench's (`benches/shared/mod.rs`).
 //!
 //! ```sh
 //! cargo build --release -p contactd-classifier --example step_profile
@@ -12,11 +11,13 @@
 //! target/release/examples/step_profile 3 3000000
 //! ```
 
-use contactd_classifier::train::{Search, TrainConfig, train};
-use contactd_classifier::{Covariance, MixtureConfig, OnlineClassifier, Output};
+use contactd_classifier::{OnlineClassifier, Output};
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::Instant;
+
+#[path = "../benches/shared/mod.rs"]
+mod shared;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -24,16 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let samples: usize = args.next().map_or(Ok(3_000_000), |s| s.parse())?;
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sim/runs/shore30");
     let runs = contactd_recording::load_runs(&[dir])?;
-    let cfg = TrainConfig {
-        fixed: Some(MixtureConfig::wrench(m, Covariance::Full, 1e-3)),
-        search: Search::Grid,
-        stage_cap_grid: vec![1],
-        max_iter: 50,
-        max_fit_samples: 3000,
-        threads: 1,
-        ..TrainConfig::default()
-    };
-    let model = train(&cfg, &runs[..3], None)?.0;
+    let model = shared::bench_model(&runs, m)?;
     let test = &runs[4].wrench;
     let mut clf = OnlineClassifier::new(&model);
     let mut out = Output::default();

@@ -49,25 +49,19 @@ impl FeatureSet {
         // enough to overflow the square (1e154 N) gives +inf, which the scorer rejects.
         match self {
             FeatureSet::Wrench => {}
-            FeatureSet::AxisInvariant => {
+            FeatureSet::AxisInvariant | FeatureSet::NoTwist => {
                 let [fx, fy, fz, tx, ty, tz] = *x;
-                *x = [
-                    (fx * fx + fy * fy).sqrt(),
-                    fz,
-                    (tx * tx + ty * ty).sqrt(),
-                    tz,
-                    fx * tx + fy * ty,
-                    fx * ty - fy * tx,
-                ];
-            }
-            FeatureSet::NoTwist => {
-                let [fx, fy, fz, tx, ty, _] = *x;
                 let fxy2 = fx * fx + fy * fy;
+                let fourth = if self == FeatureSet::NoTwist {
+                    (fxy2 + fz * fz).sqrt()
+                } else {
+                    tz
+                };
                 *x = [
                     fxy2.sqrt(),
                     fz,
                     (tx * tx + ty * ty).sqrt(),
-                    (fxy2 + fz * fz).sqrt(),
+                    fourth,
                     fx * tx + fy * ty,
                     fx * ty - fy * tx,
                 ];
