@@ -15,54 +15,21 @@ use std::io::Cursor;
 use std::path::Path;
 use std::sync::OnceLock;
 
-use contactd_recording::mcap::{WriterOptions, read_mcap_bytes, write_mcap_with};
-use contactd_recording::{Run, RunMeta};
+use contactd_recording::Run;
+use contactd_recording::mcap::read_mcap_bytes;
 use libfuzzer_sys::fuzz_target;
 
-/// A 300-sample labelled run with pose and joints, written once per process.
+#[path = "../../crates/recording/tests/support/mcap_fuzz_reference.rs"]
+mod mcap_fuzz_reference;
+
+/// The reference run as the complete file reads it back (`t` is exact on the nanosecond grid,
+/// not bit-equal to the f64s written) and the file's bytes, made once per process.
 fn real() -> &'static (Run, Vec<u8>) {
     static REAL: OnceLock<(Run, Vec<u8>)> = OnceLock::new();
     REAL.get_or_init(|| {
-        let n = 300;
-        let run = Run {
-            meta: RunMeta {
-                name: "fuzz".into(),
-                source: "fuzz".into(),
-                rate_hz: Some(100.0),
-                phase_names: ["approach", "contact", "sliding"]
-                    .map(String::from)
-                    .to_vec(),
-                ..RunMeta::default()
-            },
-            t: (0..n).map(|i| f64::from(i) * 0.01).collect(),
-            wrench: (0..n)
-                .map(|i| {
-                    let x = f64::from(i);
-                    [x.sin(), x.cos(), -x * 0.1, 0.01 * x, -0.02, 0.003]
-                })
-                .collect(),
-            phase: Some((0..n).map(|i| 1 + (i / 100) as u8).collect()),
-            pose: Some(
-                (0..n)
-                    .map(|i| {
-                        let z = f64::from(i) * 1e-4;
-                        [1., 0., 0., 0.5, 0., 1., 0., 0.1, 0., 0., 1., z]
-                    })
-                    .collect(),
-            ),
-            joints: Some((0..n).map(|i| [f64::from(i) * 1e-3; 7]).collect()),
-        };
+        let run = mcap_fuzz_reference::reference_run();
         let path = std::env::temp_dir().join(format!("contactd-fuzz-{}.mcap", std::process::id()));
-        let opts = WriterOptions {
-            chunk_size: 4096,
-            flush_interval_ns: 200_000_000,
-            ..WriterOptions::default()
-        };
-        write_mcap_with(&run, &path, &opts, 1_000_000_000, &[]).expect("write the reference run");
-        let bytes = std::fs::read(&path).expect("read the reference run");
-        let _ = std::fs::remove_file(&path);
-        // The reference is what the complete file reads back as (`t` is exact on the
-        // nanosecond grid, not bit-equal to the f64s written).
+        let bytes = mcap_fuzz_reference::reference_bytes(&run, &path);
         let (full, _) = read_mcap_bytes(&bytes, Path::new("reference.mcap")).expect("reference");
         assert_eq!(full.len(), run.len());
         (full, bytes)
@@ -71,21 +38,9 @@ fn real() -> &'static (Run, Vec<u8>) {
 
 fn cut_and_damage(data: &[u8]) {
     let (run, bytes) = real();
-    let Some((cut, mut rest)) = data.split_first_chunk::<4>() else {
+    let Some((file, cut, damaged)) = mcap_fuzz_reference::cut_and_damage(bytes, data) else {
         return;
     };
-    let cut = (u32::from_le_bytes(*cut) as usize) % (bytes.len() + 1);
-    let mut file = bytes[..cut].to_vec();
-    let mut damaged = false;
-    while let Some((m, r)) = rest.split_first_chunk::<5>() {
-        rest = r;
-        if file.is_empty() {
-            break;
-        }
-        let at = (u32::from_le_bytes([m[0], m[1], m[2], m[3]]) as usize) % file.len();
-        file[at] ^= m[4] | 1;
-        damaged = true;
-    }
     let path = Path::new("fuzz.mcap");
     if let Ok((got, report)) = read_mcap_bytes(&file, path) {
         if !damaged {

@@ -17,8 +17,7 @@ use contactd::publish::Encoding;
 use contactd::publish::control::{Control, ControlConfig, Outcome};
 use contactd::publish::protocol::{
     ACK_MAX_LEN, AckRepr, NakRepr, Request, RequestBody, SAMPLE_LEN, SAMPLE_PRIOR_LEN, SampleRepr,
-    SubscribeRepr,
-    parse_status_reply,
+    SubscribeRepr, parse_status_reply,
 };
 use contactd::publish::subscriptions::TableConfig;
 use libfuzzer_sys::fuzz_target;
@@ -67,7 +66,11 @@ fn parsers(data: &[u8]) {
         let mut p2 = [0u8; SAMPLE_PRIOR_LEN];
         again.emit_prior(&mut p2);
         assert_eq!(p1, p2, "SAMPLE_PRIOR emit -> parse -> emit is not stable");
-        assert_eq!(&p1[8..SAMPLE_LEN], &buf[8..], "SAMPLE_PRIOR starts with the SAMPLE body");
+        assert_eq!(
+            &p1[8..SAMPLE_LEN],
+            &buf[8..],
+            "SAMPLE_PRIOR starts with the SAMPLE body"
+        );
         // The JSON encoding carries every integer field of the binary one.
         let phases: Vec<String> = (0..8).map(|i| format!("phase{i}")).collect();
         let mut json = Vec::new();

@@ -4,67 +4,11 @@
 
 use std::path::Path;
 
-use contactd_recording::mcap::{WriterOptions, read_mcap_bytes, write_mcap_with};
-use contactd_recording::{Run, RunMeta};
+use contactd_recording::mcap::read_mcap_bytes;
 
-/// The fuzz target's reference file: a 300-sample labelled run with pose and joints, small
-/// chunks.
-fn reference() -> Vec<u8> {
-    let n = 300;
-    let run = Run {
-        meta: RunMeta {
-            name: "fuzz".into(),
-            source: "fuzz".into(),
-            rate_hz: Some(100.0),
-            phase_names: ["approach", "contact", "sliding"]
-                .map(String::from)
-                .to_vec(),
-            ..RunMeta::default()
-        },
-        t: (0..n).map(|i| f64::from(i) * 0.01).collect(),
-        wrench: (0..n)
-            .map(|i| {
-                let x = f64::from(i);
-                [x.sin(), x.cos(), -x * 0.1, 0.01 * x, -0.02, 0.003]
-            })
-            .collect(),
-        phase: Some((0..n).map(|i| 1 + (i / 100) as u8).collect()),
-        pose: Some(
-            (0..n)
-                .map(|i| {
-                    let z = f64::from(i) * 1e-4;
-                    [1., 0., 0., 0.5, 0., 1., 0., 0.1, 0., 0., 1., z]
-                })
-                .collect(),
-        ),
-        joints: Some((0..n).map(|i| [f64::from(i) * 1e-3; 7]).collect()),
-    };
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("reference.mcap");
-    let opts = WriterOptions {
-        chunk_size: 4096,
-        flush_interval_ns: 200_000_000,
-        ..WriterOptions::default()
-    };
-    write_mcap_with(&run, &path, &opts, 1_000_000_000, &[]).unwrap();
-    std::fs::read(&path).unwrap()
-}
-
-/// The target's mode 1: 4 bytes of cut offset, then 5-byte (offset, xor) damages.
-fn cut_and_damage(bytes: &[u8], input: &[u8]) -> Vec<u8> {
-    let (cut, mut rest) = input.split_first_chunk::<4>().unwrap();
-    let cut = (u32::from_le_bytes(*cut) as usize) % (bytes.len() + 1);
-    let mut file = bytes[..cut].to_vec();
-    while let Some((m, r)) = rest.split_first_chunk::<5>() {
-        rest = r;
-        if file.is_empty() {
-            break;
-        }
-        let at = (u32::from_le_bytes([m[0], m[1], m[2], m[3]]) as usize) % file.len();
-        file[at] ^= m[4] | 1;
-    }
-    file
-}
+#[path = "support/mcap_fuzz_reference.rs"]
+mod mcap_fuzz_reference;
+use mcap_fuzz_reference::{cut_and_damage, reference_bytes, reference_run};
 
 fn hex(s: &str) -> Vec<u8> {
     (0..s.len())
@@ -75,7 +19,8 @@ fn hex(s: &str) -> Vec<u8> {
 
 #[test]
 fn recorded_fuzz_crashes_read_as_damaged_files() {
-    let reference = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let reference = reference_bytes(&reference_run(), &dir.path().join("reference.mcap"));
     for (name, input) in [
         // fuzz/artifacts/mcap_read/crash-53e8e8c0… (damaged uncompressed size of chunk 1)
         ("crash-53e8e8c0", "010000fec99a3b003009000000"),
@@ -90,7 +35,7 @@ fn recorded_fuzz_crashes_read_as_damaged_files() {
     ] {
         let input = hex(&input.replace(char::is_whitespace, ""));
         assert_eq!(input[0] % 4, 1, "{name}: a mode-1 input");
-        let file = cut_and_damage(&reference, &input[1..]);
+        let (file, _, _) = cut_and_damage(&reference, &input[1..]).unwrap();
         // Reaching the match at all is the regression check; either outcome is a clean report.
         match read_mcap_bytes(&file, Path::new("damaged.mcap")) {
             Ok((_, report)) => assert!(report.truncated, "{name}: {report:?}"),
