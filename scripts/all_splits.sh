@@ -11,12 +11,17 @@
 # the 22 are training). Writes target/splits/<material>-test_<a><b>-{model,eval}.json, prints one
 # line per split and a summary per material: mean, median, min and max of the pooled filtered
 # CSR, and per method the mean CSR and how many splits ours beats it in.
+# Environment: TRAIN_ARGS adds options to every `contactd train` (e.g. "--select-filtered"),
+# SPLITS_OUT sets the output folder (default target/splits).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 cargo build --release -p contactd
 bin=${CARGO_TARGET_DIR:-target}/release/contactd
-out=target/splits
+out=${SPLITS_OUT:-target/splits}
+# Word-split on purpose: several options in one variable.
+# shellcheck disable=SC2206
+extra=(${TRAIN_ARGS:-})
 mkdir -p $out
 
 reuse=0
@@ -36,7 +41,7 @@ for mat in "${materials[@]}"; do
       done
       tag=$mat-test_$a$b
       if [ $reuse -eq 0 ] || [ ! -f $out/$tag-model.json ]; then
-        "$bin" train --train "${train[@]}" --out $out/$tag-model.json --quiet >/dev/null
+        "$bin" train --train "${train[@]}" --out $out/$tag-model.json --quiet "${extra[@]}" >/dev/null
       fi
       "$bin" eval --model $out/$tag-model.json --test $runs/run_0$a.mcap $runs/run_0$b.mcap \
         --baselines --json $out/$tag-eval.json >/dev/null
