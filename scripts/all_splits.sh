@@ -7,8 +7,8 @@
 # Each split is evaluated with the baselines of the paper's Table 1, trained on the same four runs.
 #
 # Usage (from the repository root): scripts/all_splits.sh [--reuse] [material ...]
-# --reuse keeps models already in target/splits (to re-run the evaluation alone; about 21 min of
-# the 22 are training). Writes target/splits/<material>-test_<a><b>-{model,eval}.json, prints one
+# --reuse keeps models already in the output folder (to re-run the evaluation alone; about 21
+# min of the 22 are training). Writes target/splits/<material>-test_<a><b>-{model,eval}.json, prints one
 # line per split and a summary per material: mean, median, min and max of the pooled filtered
 # CSR, and per method the mean CSR and how many splits ours beats it in.
 # Environment: TRAIN_ARGS adds options to every `contactd train` (e.g. "--select-filtered"),

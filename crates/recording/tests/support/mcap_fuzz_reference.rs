@@ -41,8 +41,8 @@ pub(crate) fn reference_run() -> Run {
     }
 }
 
-/// `run` as an MCAP file with small chunks (4 KiB, so a cut lands in every kind of record),
-/// written through `path`, which is removed again.
+/// `run` as an MCAP file with small (4 KiB) chunks, so that a cut offset can land in many
+/// chunks; written through `path`, which is removed again.
 pub(crate) fn reference_bytes(run: &Run, path: &Path) -> Vec<u8> {
     let opts = WriterOptions {
         chunk_size: 4096,
