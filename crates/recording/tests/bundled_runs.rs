@@ -11,12 +11,12 @@ fn runs_dir() -> PathBuf {
 }
 
 #[test]
-fn twelve_bundled_runs_with_five_phases_in_order() {
+fn forty_eight_bundled_runs_with_five_phases_in_order() {
     let mut total = 0;
     for material in ["shore30", "shore6"] {
         let dir = runs_dir().join(material);
         let files = run_files_in(&dir).unwrap();
-        assert_eq!(files.len(), 6, "{}: {files:?}", dir.display());
+        assert_eq!(files.len(), 24, "{}: {files:?}", dir.display());
         for f in &files {
             let (run, report) = read_mcap(f).unwrap();
             assert!(!report.truncated, "{}: {report:?}", f.display());
@@ -51,8 +51,8 @@ fn twelve_bundled_runs_with_five_phases_in_order() {
             total += 1;
         }
     }
-    assert_eq!(total, 12);
+    assert_eq!(total, 48);
     let all = load_runs(&[runs_dir().join("shore30"), runs_dir().join("shore6")]).unwrap();
-    assert_eq!(all.len(), 12);
+    assert_eq!(all.len(), 48);
     assert_eq!(all[0].meta.name, "shore30_run_00");
 }
