@@ -4,11 +4,12 @@
 //! each iteration as one fused blocked pass ([`fused_iteration`]): the same E-step and M-step,
 //! formed from sufficient statistics about the E-step means.
 
+use crate::covariance::CovarianceType;
 use crate::error::GmmError;
 use crate::kernels;
 use crate::linalg::{self, exp_nonpos};
 use crate::model::{Gmm, Standardization};
-use crate::params::{CovarianceType, GmmParams, Init, InitCovariance};
+use crate::params::{GmmParams, Init, InitCovariance};
 use crate::random_state::RandomState;
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;

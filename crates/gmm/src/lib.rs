@@ -49,8 +49,10 @@
 // several parallel arrays would hide that.
 #![allow(clippy::needless_range_loop)]
 
+mod covariance;
 mod em;
 mod error;
+mod fit;
 mod gmr;
 mod kernels;
 mod linalg;
@@ -60,11 +62,13 @@ mod params;
 mod random_state;
 mod scorer;
 
+pub use covariance::CovarianceType;
 pub use error::{GmmError, ModelError};
+pub use fit::{FitJob, FitResult, fit_many};
 pub use gmr::Gmr;
 pub use model::{Gmm, Standardization};
 pub use multi::MultiScorer;
-pub use params::{CovarianceType, FitJob, FitResult, GmmParams, Init, InitCovariance, fit_many};
+pub use params::{GmmParams, Init, InitCovariance};
 pub use scorer::Scorer;
 
 /// Largest dimension served by the unrolled fixed-size kernels (larger dimensions use the

@@ -2,10 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::covariance::CovarianceType;
 use crate::error::ModelError;
 use crate::linalg;
-use crate::params::CovarianceType;
-use crate::scorer::Scorer;
 
 /// Per-channel affine map applied before EM: `z = (x - mean) / scale`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -384,11 +383,6 @@ impl Gmm {
             self.covariance_type,
             CovarianceType::Diag | CovarianceType::Spherical
         )
-    }
-
-    /// A scorer with precomputed factors; it owns its scratch space and never allocates again.
-    pub fn scorer(&self) -> Scorer {
-        Scorer::new(self)
     }
 
     /// Log-likelihood of each raw sample. Empty if `data.len()` is not a multiple of `dim`;

@@ -77,6 +77,14 @@ fn pack_blocks(d: usize, k: usize, means: &[f64], factors: &[f64], log_norm: &[f
     out
 }
 
+impl Gmm {
+    /// A scorer with precomputed factors; it owns its scratch space and never allocates again.
+    // Defined here rather than in `model.rs`, so the model type does not depend on its scorer.
+    pub fn scorer(&self) -> Scorer {
+        Scorer::new(self)
+    }
+}
+
 impl Scorer {
     /// Precomputes factors from a model (allocates once).
     pub fn new(model: &Gmm) -> Scorer {
