@@ -8,8 +8,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use contactd::publish::Encoding;
-use contactd::publish::protocol::{
+use contactd_subscriber::Encoding;
+use contactd_subscriber::protocol::{
     AckRepr, NakReason, NakRepr, PhaseNames, Request, RequestBody, SAMPLE_LEN, SampleRepr,
     SubscribeRepr, WireQuality, WireState, emit_status_header,
 };

@@ -13,9 +13,9 @@
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
 
-use contactd::publish::Encoding;
+use contactd_subscriber::Encoding;
 use contactd::publish::control::{Control, ControlConfig, Outcome};
-use contactd::publish::protocol::{
+use contactd_subscriber::protocol::{
     ACK_MAX_LEN, AckRepr, NakRepr, Request, RequestBody, SAMPLE_LEN, SAMPLE_PRIOR_LEN, SampleRepr,
     SubscribeRepr, parse_status_reply,
 };

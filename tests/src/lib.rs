@@ -12,11 +12,11 @@ use std::time::{Duration, Instant};
 
 use contactd::config::Config;
 use contactd::daemon::{Daemon, DaemonHandle, Summary};
-use contactd::publish::SampleRepr;
-use contactd::publish::client::{Message, SubscribeOptions, Subscriber};
 use contactd_classifier::{Covariance, MixtureConfig, Model};
 use contactd_emulator::{Emulator, EmulatorConfig, Report};
 use contactd_recording::Run;
+use contactd_subscriber::SampleRepr;
+use contactd_subscriber::client::{Message, SubscribeOptions, Subscriber};
 
 /// The workspace root (where `sim/` and `config/` live).
 pub fn workspace_root() -> PathBuf {

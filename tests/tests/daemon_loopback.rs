@@ -29,7 +29,9 @@ fn mon_replay(speed: f64) -> EmulatorConfig {
     e
 }
 
-fn measurements(samples: &[contactd::publish::SampleRepr]) -> Vec<&contactd::publish::SampleRepr> {
+fn measurements(
+    samples: &[contactd_subscriber::SampleRepr],
+) -> Vec<&contactd_subscriber::SampleRepr> {
     samples
         .iter()
         .filter(|s| s.flags & flags::CONTROLLER_LOST == 0)

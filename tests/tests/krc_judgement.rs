@@ -70,6 +70,6 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     assert_eq!(flagged.len(), 1);
     assert_eq!(
         flagged[0].state,
-        contactd::publish::protocol::WireState::Mon
+        contactd_subscriber::protocol::WireState::Mon
     );
 }

@@ -21,11 +21,11 @@ use std::time::{Duration, Instant};
 
 use contactd::daemon::Daemon;
 use contactd::daemon::sample::flags;
-use contactd::publish::client::{Message, SubscribeOptions, Subscriber};
-use contactd::publish::{Encoding, SampleRepr};
 use contactd_emulator::config::{Schedule, WrenchOffset};
 use contactd_emulator::{Emulator, EmulatorConfig, Report, ScriptStep};
 use contactd_recording::mcap::{TOPIC_PRIOR, TOPIC_WRENCH, read_mcap};
+use contactd_subscriber::client::{Message, SubscribeOptions, Subscriber};
+use contactd_subscriber::{Encoding, SampleRepr};
 use contactd_tests::*;
 
 /// Replayed samples (30 s at 100 Hz).

@@ -8,11 +8,11 @@ use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
 use contactd::daemon::{Daemon, DaemonHandle};
-use contactd::publish::SampleRepr;
-use contactd::publish::client::{Message, Subscriber};
-use contactd::publish::protocol::flags;
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriQuality, FriState, MSR_LEN, MsrRepr};
+use contactd_subscriber::SampleRepr;
+use contactd_subscriber::client::{Message, Subscriber};
+use contactd_subscriber::protocol::flags;
 use contactd_tests::{StallMeter, bundled_run, first_samples, loopback_config, subscribe};
 
 /// A hand-driven controller: one socket, explicit counters, states and timing.
@@ -135,7 +135,7 @@ fn silence_is_detected_within_3_cycles_and_published() {
     assert!(!t.fri.connected.load(Relaxed));
     assert_eq!(t.fri.replied.load(Relaxed), 30);
     // The status query (what `contactd watch` and operators see) says so too.
-    let status = contactd::publish::client::status(handle.publish_addr().expect("publisher"))
+    let status = contactd_subscriber::client::status(handle.publish_addr().expect("publisher"))
         .expect("status");
     let text = status.to_string();
     assert!(text.contains("controller_lost"), "{text}");

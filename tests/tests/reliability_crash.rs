@@ -60,7 +60,7 @@ fn start_daemon(dir: &Path) -> Daemon {
         .expect("spawning contactd");
     let publish = SocketAddr::from(([127, 0, 0, 1], pub_port));
     let deadline = Instant::now() + Duration::from_secs(30);
-    while contactd::publish::client::status(publish).is_err() {
+    while contactd_subscriber::client::status(publish).is_err() {
         assert!(Instant::now() < deadline, "contactd did not come up");
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -13,10 +13,10 @@ use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
 use contactd::daemon::Daemon;
-use contactd::publish::protocol::flags;
 use contactd_emulator::config::{AtEnd, LevelThresholds, QualityThresholds};
 use contactd_emulator::{Emulator, EmulatorConfig, QualityLevel, ScriptStep};
 use contactd_fri::wire::RejectReason;
+use contactd_subscriber::protocol::flags;
 use contactd_tests::{bundled_run, collect_until, loopback_config, subscribe, test_model};
 
 /// The fault mix of issue 8, as the emulator's `--faults` spec.

@@ -15,8 +15,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use contactd::publish::client::{self, Message, SubscribeOptions, Subscriber};
 use contactd_emulator::{Emulator, EmulatorConfig, QualityLevel, ScriptStep};
+use contactd_subscriber::client::{self, Message, SubscribeOptions, Subscriber};
 
 fn free_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0")

@@ -11,13 +11,13 @@ use std::time::{Duration, Instant};
 
 use contactd::clock;
 use contactd::daemon::sample::{ClassifiedSample, WrenchSample, flags};
-use contactd::publish::client::{ClientError, Message, SubscribeOptions, Subscriber, status};
-use contactd::publish::protocol::{
-    self, AckRepr, Encoding, NakReason, NakRepr, Request, RequestBody, SampleRepr, SubscribeRepr,
-};
 use contactd::publish::{PublishConfig, Publisher, PublisherHandle, StaticDestination};
 use contactd_classifier::Output;
 use contactd_fri::wire::{FriQuality, FriState};
+use contactd_subscriber::client::{ClientError, Message, SubscribeOptions, Subscriber, status};
+use contactd_subscriber::protocol::{
+    self, AckRepr, Encoding, NakReason, NakRepr, Request, RequestBody, SampleRepr, SubscribeRepr,
+};
 
 const PHASES: [&str; 3] = ["approach", "contact", "insertion"];
 

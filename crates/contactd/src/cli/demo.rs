@@ -19,8 +19,8 @@ use anyhow::{Context, bail};
 use crate::config::Config;
 use crate::daemon::Daemon;
 use crate::daemon::sample::flags;
-use crate::publish::Encoding;
-use crate::publish::client::{Message, SubscribeOptions, Subscriber};
+use contactd_subscriber::Encoding;
+use contactd_subscriber::client::{Message, SubscribeOptions, Subscriber};
 
 /// Arguments of `contactd demo`.
 #[derive(Debug, clap::Args)]

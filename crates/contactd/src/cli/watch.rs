@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use crate::publish::client::{self, Message, SubscribeOptions, Subscriber};
-use crate::publish::protocol::{Encoding, NO_DECISION, SampleRepr, flags};
+use contactd_subscriber::client::{self, Message, SubscribeOptions, Subscriber};
+use contactd_subscriber::protocol::{Encoding, NO_DECISION, SampleRepr, flags};
 
 /// Arguments of `contactd watch`.
 #[derive(Debug, clap::Args)]
@@ -120,7 +120,7 @@ fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
                 ""
             }
         ),
-        Some(p) if p.flags & crate::publish::protocol::prior_flags::NO_PRIOR != 0 => {
+        Some(p) if p.flags & contactd_subscriber::protocol::prior_flags::NO_PRIOR != 0 => {
             " prior none".to_owned()
         }
         Some(_) => " prior -".to_owned(),
@@ -217,8 +217,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Some(Message::Resubscribed { lease_id }) if !args.json => {
                 writeln!(out, "lease lost; resubscribed (lease {lease_id:#x})")?;
             }
-            Some(Message::Resubscribed { .. }) => {}
-            None => {}
+            // `Message` is non-exhaustive: kinds added later are skipped here.
+            Some(_) | None => {}
         }
     }
     if !args.json {
@@ -260,7 +260,7 @@ mod tests {
         assert!(l.contains("CSR 100.0% (raw   0.0%, n=1)"), "{l}");
         assert!(l.contains("flags gap_filled"), "{l}");
         assert!(!l.contains("prior"), "{l}");
-        s.prior = Some(crate::publish::protocol::PriorRepr {
+        s.prior = Some(contactd_subscriber::protocol::PriorRepr {
             flags: 3,
             expected_wrench: [0.0; 6],
             expected_std: [1.0; 6],

@@ -10,8 +10,8 @@ use std::time::Duration;
 use ipnet::IpNet;
 use serde::{Deserialize, Serialize};
 
-use super::protocol::Encoding;
 use super::subscriptions::TableConfig;
+use contactd_subscriber::protocol::Encoding;
 
 /// Default control/data port of the publisher.
 pub const DEFAULT_PORT: u16 = 49950;

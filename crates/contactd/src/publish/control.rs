@@ -18,11 +18,11 @@ use std::time::Duration;
 
 use ipnet::IpNet;
 
-use super::protocol::{
+use super::subscriptions::{Lease, Refusal, SubscriptionTable, TableConfig};
+use contactd_subscriber::protocol::{
     self, AckRepr, Kind, MalformedKind, NAK_LEN, NakReason, NakRepr, PhaseNames, Request,
     RequestBody, STATUS_REPLY_HEADER_LEN,
 };
-use super::subscriptions::{Lease, Refusal, SubscriptionTable, TableConfig};
 
 /// Counters of the control plane (all monotonic).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -415,7 +415,7 @@ fn duration_ms(d: Duration) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::publish::protocol::{
+    use contactd_subscriber::protocol::{
         ACK_MAX_LEN, AckRepr, CONTROL_MIN_LEN, Encoding, SUBSCRIBE_MIN_LEN, SubscribeRepr,
     };
     use proptest::prelude::*;

@@ -2,11 +2,12 @@
 //! destinations, plus the subscription control plane (`docs/subscriber-protocol.md`).
 //!
 //! Layers (quinn-style):
-//! - [`protocol`]: wire formats (views, reprs, parse/emit), sans-IO.
+//! - `contactd_subscriber::protocol`: wire formats (views, reprs, parse/emit), sans-IO.
 //! - [`subscriptions`]: the fixed-capacity lease table, time passed in.
 //! - [`control`]: allow-list, request handling, amplification guard, NAK rate limit; sans-IO.
 //! - this module: [`Publisher::spawn`], the only code with a socket, a clock and a thread.
-//! - [`client`]: the blocking client library (`contactd watch`, `contactd demo`, tests).
+//! - `contactd_subscriber::client`: the blocking client library (`contactd watch`,
+//!   `contactd demo`, tests), in the subscriber crate so third parties need nothing else.
 //!
 //! Contracts of the running publisher:
 //! - One named thread (`contactd-publish`) running a tokio `current_thread` runtime; one UDP
@@ -22,10 +23,8 @@
 //! - Latency "wrench received (`sample.recv_mono_ns`) → datagram sent" is recorded per
 //!   datagram in an hdrhistogram with fixed bounds (1 ns ..= 60 s, 3 significant digits).
 
-pub mod client;
 pub mod config;
 pub mod control;
-pub mod protocol;
 pub mod subscriptions;
 
 use std::collections::BTreeMap;
@@ -41,17 +40,17 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 pub use config::{ConfigError, PublishConfig, StaticDestination};
+pub use contactd_subscriber::protocol::{Encoding, SampleRepr};
 pub use control::ControlCounters;
-pub use protocol::{Encoding, SampleRepr};
 
 use crate::clock;
 use crate::daemon::sample::ClassifiedSample;
-use control::{Control, ControlConfig, Outcome};
-use protocol::{
+use contactd_subscriber::protocol::{
     ACK_MAX_LEN, MAX_PHASES, MalformedKind, NO_DECISION, NakReason, PriorRepr, SAMPLE_LEN,
     SAMPLE_PRIOR_LEN, prior_flags,
 };
-use protocol::{WireQuality, WireState};
+use contactd_subscriber::protocol::{WireQuality, WireState};
+use control::{Control, ControlConfig, Outcome};
 
 /// Largest UDP payload; control datagrams up to this are read whole.
 const MAX_DATAGRAM: usize = 65_507;
@@ -853,7 +852,7 @@ mod tests {
     #[test]
     fn wire_flags_equal_daemon_flags() {
         use crate::daemon::sample::flags as d;
-        use protocol::flags as w;
+        use contactd_subscriber::protocol::flags as w;
         assert_eq!(
             [
                 d::GAP_FILLED,

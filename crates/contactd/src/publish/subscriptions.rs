@@ -17,7 +17,7 @@ use std::hash::{DefaultHasher, Hash, Hasher};
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use super::protocol::{Encoding, NakReason, SubscribeRepr};
+use contactd_subscriber::protocol::{Encoding, NakReason, SubscribeRepr};
 
 /// Offset of the decimation field in SUBSCRIBE (the detail of a `BadValue` NAK).
 const DECIMATION_OFFSET: u32 = 14;

@@ -20,9 +20,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use super::protocol::{
+use crate::clock;
+use crate::protocol::{
     self, AckRepr, Encoding, Kind, NakReason, NakRepr, Packet, ParseError, Request, RequestBody,
     SampleRepr, SubscribeRepr,
 };
@@ -33,10 +34,9 @@ const MAX_DATAGRAM: usize = 65_507;
 const STATUS_FIRST_LEN: usize = 8192;
 
 /// Errors of the client.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug)]
 pub enum ClientError {
     /// A socket operation failed (e.g. "connection refused": nothing listens there).
-    #[error("subscriber: {what} ({daemon}): {source}")]
     Io {
         /// The step.
         what: &'static str,
@@ -46,7 +46,6 @@ pub enum ClientError {
         source: io::Error,
     },
     /// No answer after all attempts.
-    #[error("subscriber: no answer from {daemon} to {what} after {attempts} attempts")]
     Timeout {
         /// The request.
         what: &'static str,
@@ -56,7 +55,6 @@ pub enum ClientError {
         attempts: u32,
     },
     /// The daemon refused the request.
-    #[error("subscriber: {daemon} refused {what}: {reason} (detail {detail})")]
     Refused {
         /// The request.
         what: &'static str,
@@ -68,7 +66,6 @@ pub enum ClientError {
         detail: u32,
     },
     /// The answer could not be understood.
-    #[error("subscriber: bad answer from {daemon}: {error}")]
     Protocol {
         /// The daemon address.
         daemon: SocketAddr,
@@ -76,7 +73,6 @@ pub enum ClientError {
         error: ParseError,
     },
     /// The status text is not JSON.
-    #[error("subscriber: status from {daemon} is not JSON: {error}")]
     StatusJson {
         /// The daemon address.
         daemon: SocketAddr,
@@ -84,6 +80,45 @@ pub enum ClientError {
         error: serde_json::Error,
     },
 }
+
+impl std::fmt::Display for ClientError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClientError::Io {
+                what,
+                daemon,
+                source,
+            } => write!(f, "subscriber: {what} ({daemon}): {source}"),
+            ClientError::Timeout {
+                what,
+                daemon,
+                attempts,
+            } => write!(
+                f,
+                "subscriber: no answer from {daemon} to {what} after {attempts} attempts"
+            ),
+            ClientError::Refused {
+                what,
+                daemon,
+                reason,
+                detail,
+            } => write!(
+                f,
+                "subscriber: {daemon} refused {what}: {reason} (detail {detail})"
+            ),
+            ClientError::Protocol { daemon, error } => {
+                write!(f, "subscriber: bad answer from {daemon}: {error}")
+            }
+            ClientError::StatusJson { daemon, error } => {
+                write!(f, "subscriber: status from {daemon} is not JSON: {error}")
+            }
+        }
+    }
+}
+
+// The message of every variant already includes its cause, so `source` stays `None`: an error
+// chain printer (`{:#}`) would otherwise say the same thing twice.
+impl std::error::Error for ClientError {}
 
 /// Options of [`Subscriber::connect`].
 #[derive(Clone, Debug)]
@@ -247,9 +282,9 @@ fn exchange(
     let mut scratch = Vec::new();
     for _ in 0..attempts.max(1) {
         send_request(sock, daemon, req, pad_to, &mut scratch)?;
-        let deadline = Instant::now() + timeout;
+        let deadline = clock::now() + timeout;
         loop {
-            let left = deadline.saturating_duration_since(Instant::now());
+            let left = deadline.saturating_duration_since(clock::now());
             if left.is_zero() {
                 break;
             }
@@ -454,9 +489,9 @@ impl Subscriber {
     /// [`ClientError::Io`] for socket errors (e.g. the daemon's port is closed), or the
     /// error of a failed re-subscription.
     pub fn recv(&mut self, timeout: Duration) -> Result<Option<Message>, ClientError> {
-        let deadline = Instant::now() + timeout;
+        let deadline = clock::now() + timeout;
         loop {
-            let left = deadline.saturating_duration_since(Instant::now());
+            let left = deadline.saturating_duration_since(clock::now());
             if left.is_zero() {
                 return Ok(None);
             }

@@ -21,7 +21,7 @@
 //! the meaningful values with `parse`/`emit`.
 //!
 //! ```
-//! use contactd::publish::protocol::{SampleRepr, SAMPLE_LEN};
+//! use contactd_subscriber::protocol::{SampleRepr, SAMPLE_LEN};
 //! let mut s = SampleRepr::default();
 //! s.seq = 42;
 //! s.n_phases = 2;
@@ -512,10 +512,9 @@ impl fmt::Display for NakReason {
 }
 
 /// Why a datagram could not be parsed (counted by [`ParseError::kind`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ParseError {
     /// The datagram is shorter than the header or fixed part of its kind.
-    #[error("datagram too short: {what} needs {expected} bytes, got {got}")]
     Truncated {
         /// What was being read.
         what: &'static str,
@@ -525,19 +524,16 @@ pub enum ParseError {
         got: usize,
     },
     /// Bytes 0..4 are not `CDSP`.
-    #[error("bad magic at offset 0: expected \"CDSP\", got {got:02x?}")]
     Magic {
         /// The four bytes found.
         got: [u8; 4],
     },
     /// Byte 4 is not a version this module speaks.
-    #[error("unsupported version at offset 4: expected {VERSION}, got {got}")]
     Version {
         /// The version byte found.
         got: u8,
     },
     /// Byte 5 is not the kind expected here.
-    #[error("unexpected message kind 0x{got:02x} at offset 5 (expected {expected})")]
     Kind {
         /// The kind byte found.
         got: u8,
@@ -545,7 +541,6 @@ pub enum ParseError {
         expected: &'static str,
     },
     /// A request is shorter than its kind's padded minimum.
-    #[error("{what} must be padded to at least {min} bytes, got {got}")]
     Padding {
         /// The request kind.
         what: &'static str,
@@ -555,7 +550,6 @@ pub enum ParseError {
         got: usize,
     },
     /// A field holds a value that is not defined.
-    #[error("bad {field} at offset {offset}: value {value}")]
     Field {
         /// Field name.
         field: &'static str,
@@ -565,7 +559,6 @@ pub enum ParseError {
         value: u64,
     },
     /// A text field is not UTF-8 or JSON is not a valid sample.
-    #[error("bad {field} at offset {offset}: {problem}")]
     Text {
         /// Field name.
         field: &'static str,
@@ -575,6 +568,53 @@ pub enum ParseError {
         problem: &'static str,
     },
 }
+
+impl fmt::Display for ParseError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ParseError::Truncated {
+                what,
+                expected,
+                got,
+            } => write!(
+                f,
+                "datagram too short: {what} needs {expected} bytes, got {got}"
+            ),
+            ParseError::Magic { got } => {
+                write!(
+                    f,
+                    "bad magic at offset 0: expected \"CDSP\", got {got:02x?}"
+                )
+            }
+            ParseError::Version { got } => write!(
+                f,
+                "unsupported version at offset 4: expected {VERSION}, got {got}"
+            ),
+            ParseError::Kind { got, expected } => write!(
+                f,
+                "unexpected message kind 0x{got:02x} at offset 5 (expected {expected})"
+            ),
+            ParseError::Padding { what, min, got } => {
+                write!(
+                    f,
+                    "{what} must be padded to at least {min} bytes, got {got}"
+                )
+            }
+            ParseError::Field {
+                field,
+                offset,
+                value,
+            } => write!(f, "bad {field} at offset {offset}: value {value}"),
+            ParseError::Text {
+                field,
+                offset,
+                problem,
+            } => write!(f, "bad {field} at offset {offset}: {problem}"),
+        }
+    }
+}
+
+impl std::error::Error for ParseError {}
 
 /// Coarse reasons for malformed-datagram counters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -640,8 +680,7 @@ impl ParseError {
 }
 
 /// Error of an emitter whose buffer is too small.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("buffer too small for {what}: need {needed} bytes, have {have}")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EmitError {
     /// What was being written.
     pub what: &'static str,
@@ -650,6 +689,18 @@ pub struct EmitError {
     /// Bytes available.
     pub have: usize,
 }
+
+impl fmt::Display for EmitError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "buffer too small for {}: need {} bytes, have {}",
+            self.what, self.needed, self.have
+        )
+    }
+}
+
+impl std::error::Error for EmitError {}
 
 fn le_u16(b: &[u8]) -> u16 {
     u16::from_le_bytes([b[0], b[1]])
@@ -968,8 +1019,7 @@ impl Request {
 }
 
 /// A request that could not be parsed, with the NAK it deserves (if any).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("{error}")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RequestError {
     /// What is wrong.
     pub error: ParseError,
@@ -977,6 +1027,14 @@ pub struct RequestError {
     /// (then a NAK helps the sender); `None` for noise, which is ignored silently.
     pub nak: Option<(u32, NakReason, u32)>,
 }
+
+impl fmt::Display for RequestError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.error.fmt(f)
+    }
+}
+
+impl std::error::Error for RequestError {}
 
 impl RequestError {
     fn silent(error: ParseError) -> RequestError {

@@ -1,0 +1,8 @@
+//! The one place in this crate that reads a clock: the client's reply deadlines.
+
+use std::time::Instant;
+
+/// Now, on the monotonic clock (deadlines only; nothing here is compared across machines).
+pub(crate) fn now() -> Instant {
+    Instant::now()
+}
