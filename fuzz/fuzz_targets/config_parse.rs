@@ -3,7 +3,7 @@
 //! also passes the publisher's own validation.
 #![no_main]
 
-use contactd::config::{Config, ConfigError};
+use contactd_daemon::config::{Config, ConfigError};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

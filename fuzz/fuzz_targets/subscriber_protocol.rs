@@ -14,12 +14,12 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
 
 use contactd_subscriber::Encoding;
-use contactd::publish::control::{Control, ControlConfig, Outcome};
+use contactd_daemon::publish::control::{Control, ControlConfig, Outcome};
 use contactd_subscriber::protocol::{
     ACK_MAX_LEN, AckRepr, NakRepr, Request, RequestBody, SAMPLE_LEN, SAMPLE_PRIOR_LEN, SampleRepr,
     SubscribeRepr, parse_status_reply,
 };
-use contactd::publish::subscriptions::TableConfig;
+use contactd_daemon::publish::subscriptions::TableConfig;
 use libfuzzer_sys::fuzz_target;
 
 fn parsers(data: &[u8]) {

@@ -10,9 +10,9 @@ use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use contactd::config::Config;
-use contactd::daemon::{Daemon, DaemonHandle, Summary};
 use contactd_classifier::{Covariance, MixtureConfig, Model};
+use contactd_daemon::config::Config;
+use contactd_daemon::{Daemon, DaemonHandle, Summary};
 use contactd_emulator::{Emulator, EmulatorConfig, Report};
 use contactd_recording::Run;
 use contactd_subscriber::SampleRepr;

@@ -3,8 +3,8 @@
 
 use std::net::UdpSocket;
 
-use contactd::config::{Config, ConfigError};
-use contactd::daemon::{Daemon, DaemonError};
+use contactd_daemon::config::{Config, ConfigError};
+use contactd_daemon::{Daemon, DaemonError};
 use contactd_tests::loopback_config;
 
 fn err(text: &str) -> String {

@@ -1,7 +1,7 @@
 //! Controller silence and restart, as the daemon sees them over 127.0.0.1. Timing-sensitive
 //! (the watchdog bound), so it has its own test binary.
 
-use contactd::daemon::sample::flags;
+use contactd_daemon::sample::flags;
 use contactd_emulator::ScriptStep;
 use contactd_tests::*;
 

@@ -8,8 +8,8 @@
 
 use std::collections::BTreeSet;
 
-use contactd::daemon::sample::flags;
 use contactd_classifier::classify_run;
+use contactd_daemon::sample::flags;
 use contactd_emulator::config::Schedule;
 use contactd_emulator::{EmulatorConfig, ScriptStep};
 use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_LIKELIHOODS, TOPIC_WRENCH, read_mcap};

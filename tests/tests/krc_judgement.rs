@@ -2,7 +2,7 @@
 //! program (friOpen → WAIT FOR PERFECT → friStart → CMD → replay → friStop → friClose) and
 //! rates every reply as a KRC does (a rare late reply from a host stall is tolerated). Alone in its binary so no other test competes for the CPU.
 
-use contactd::daemon::sample::flags;
+use contactd_daemon::sample::flags;
 use contactd_emulator::QualityLevel;
 use contactd_tests::*;
 

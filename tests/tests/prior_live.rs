@@ -19,8 +19,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use contactd::daemon::Daemon;
-use contactd::daemon::sample::flags;
+use contactd_daemon::Daemon;
+use contactd_daemon::sample::flags;
 use contactd_emulator::config::{Schedule, WrenchOffset};
 use contactd_emulator::{Emulator, EmulatorConfig, Report, ScriptStep};
 use contactd_recording::mcap::{TOPIC_PRIOR, TOPIC_WRENCH, read_mcap};

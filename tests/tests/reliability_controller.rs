@@ -7,7 +7,7 @@ use std::net::UdpSocket;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
-use contactd::daemon::{Daemon, DaemonHandle};
+use contactd_daemon::{Daemon, DaemonHandle};
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriQuality, FriState, MSR_LEN, MsrRepr};
 use contactd_subscriber::SampleRepr;

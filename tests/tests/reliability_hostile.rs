@@ -14,7 +14,7 @@ use std::sync::atomic::Ordering::Relaxed;
 use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::time::Duration;
 
-use contactd::daemon::{Daemon, DaemonHandle};
+use contactd_daemon::{Daemon, DaemonHandle};
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr, RejectReason};
 use contactd_tests::{bundled_run, first_samples, loopback_config};

@@ -12,7 +12,7 @@
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
-use contactd::daemon::Daemon;
+use contactd_daemon::Daemon;
 use contactd_emulator::config::{AtEnd, LevelThresholds, QualityThresholds};
 use contactd_emulator::{Emulator, EmulatorConfig, QualityLevel, ScriptStep};
 use contactd_fri::wire::RejectReason;

@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 
-use crate::config::Config;
-use crate::daemon::Daemon;
-use crate::daemon::sample::flags;
+use contactd_daemon::Daemon;
+use contactd_daemon::config::Config;
+use contactd_daemon::sample::flags;
 use contactd_subscriber::Encoding;
 use contactd_subscriber::client::{Message, SubscribeOptions, Subscriber};
 
@@ -146,7 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Runs the demo and returns what it measured.
 pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
-    crate::daemon::init_tracing_with_default("warn");
+    super::init_tracing_with_default("warn");
     if !(args.rate.is_finite() && (0.1..=100.0).contains(&args.rate)) {
         bail!("--rate {}: expected a speed factor in 0.1..=100", args.rate);
     }

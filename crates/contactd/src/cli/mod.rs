@@ -66,3 +66,19 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Prior(a) => prior::run(a),
     }
 }
+
+/// Installs a `tracing` subscriber for the CLI (RUST_LOG, default `info`); a second call is a
+/// no-op.
+pub fn init_tracing() {
+    init_tracing_with_default("info");
+}
+
+/// As [`init_tracing`] with another default filter when RUST_LOG is unset.
+pub fn init_tracing_with_default(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use crate::config::Config;
-use crate::daemon::Daemon;
+use contactd_daemon::config::Config;
+use contactd_daemon::{Daemon, Summary};
 
 /// Arguments of `contactd run`; flags override the config file.
 #[derive(Debug, clap::Args)]
@@ -40,7 +40,7 @@ pub struct Args {
 
 /// Loads the config, applies the flags, runs until a signal, prints the summary.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    crate::daemon::init_tracing();
+    super::init_tracing();
     let cfg = load_config(&args)?;
     let shutdown = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -60,7 +60,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     tracing::info!("shutting down");
     let summary = handle.shutdown();
-    println!("{}", summary.render());
+    println!("{}", render_summary(&summary));
     if let Some(err) = &summary.failure {
         anyhow::bail!("daemon stopped on an error: {err}");
     }
@@ -98,4 +98,44 @@ pub fn load_config(args: &Args) -> anyhow::Result<Config> {
         cfg.record.path = Some(r.clone());
     }
     Ok(cfg)
+}
+
+/// The daemon's summary for a person: one line per area.
+pub fn render_summary(summary: &Summary) -> String {
+    let s = &summary.snapshot;
+    let fri = &s["fri"];
+    let seq = &s["sequence"];
+    let mut out = String::new();
+    out.push_str(&format!(
+            "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign\n",
+            fri["datagrams"], fri["accepted"], fri["replied"],
+            fri["answer_rate"].as_f64().unwrap_or(0.0), fri["rejected"], fri["foreign"]
+        ));
+    out.push_str(&format!(
+            "sequence: {} gaps ({} missing), {} duplicates, {} reordered, {} restarts; {} controller lost, {} fallbacks to MON\n",
+            seq["gaps"], seq["missing"], seq["duplicates"], seq["reordered"], seq["restarts"],
+            s["controller_lost"], s["fallbacks_to_mon"]
+        ));
+    let l = summary.reply_latency;
+    out.push_str(&format!(
+            "reply latency (received → reply sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} replies)\n",
+            l.p50 as f64 / 1e3, l.p99 as f64 / 1e3, l.p999 as f64 / 1e3, l.max as f64 / 1e3, l.count
+        ));
+    let r = &s["rings"];
+    out.push_str(&format!(
+        "ring drops: FRI→classifier {}, →publisher {}, →recorder {}\n",
+        r["fri_to_classifier_drops"], r["to_publisher_drops"], r["to_recorder_drops"]
+    ));
+    match &summary.recording {
+        Some(p) => out.push_str(&format!(
+            "recording: {} ({} samples)\n",
+            p.display(),
+            summary.recorded
+        )),
+        None => out.push_str("recording: none\n"),
+    }
+    if let Some(e) = &summary.record_error {
+        out.push_str(&format!("recorder error: {e}\n"));
+    }
+    out
 }

@@ -44,7 +44,7 @@ pub use contactd_subscriber::protocol::{Encoding, SampleRepr};
 pub use control::ControlCounters;
 
 use crate::clock;
-use crate::daemon::sample::ClassifiedSample;
+use crate::sample::ClassifiedSample;
 use contactd_subscriber::protocol::{
     ACK_MAX_LEN, MAX_PHASES, MalformedKind, NO_DECISION, NakReason, PriorRepr, SAMPLE_LEN,
     SAMPLE_PRIOR_LEN, prior_flags,
@@ -851,7 +851,7 @@ mod tests {
 
     #[test]
     fn wire_flags_equal_daemon_flags() {
-        use crate::daemon::sample::flags as d;
+        use crate::sample::flags as d;
         use contactd_subscriber::protocol::flags as w;
         assert_eq!(
             [

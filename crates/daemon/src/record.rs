@@ -18,8 +18,8 @@ use std::time::Duration;
 
 use contactd_recording::mcap::{PriorMsg, SessionWriter, WriterOptions};
 
-use super::sample::{ClassifiedSample, flags};
 use crate::clock;
+use crate::sample::{ClassifiedSample, flags};
 use crate::telemetry::Telemetry;
 
 /// JSON topic for session events (controller lost / restarted, fallbacks, gaps, overflows).
@@ -33,8 +33,8 @@ pub fn create_writer(
     model_json: Option<&str>,
     prior: Option<(&str, &str)>,
     phases: &[String],
-) -> Result<SessionWriter, super::DaemonError> {
-    let err = |e: &dyn std::fmt::Display| super::DaemonError::Record {
+) -> Result<SessionWriter, crate::DaemonError> {
+    let err = |e: &dyn std::fmt::Display| crate::DaemonError::Record {
         path: path.to_path_buf(),
         message: e.to_string(),
     };

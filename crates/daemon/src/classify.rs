@@ -27,8 +27,8 @@ use std::time::Duration;
 use contactd_classifier::{OnlineClassifier, Output};
 use contactd_prior::{PriorOutput, PriorPredictor};
 
-use super::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::clock;
+use crate::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::telemetry::Telemetry;
 
 /// Longest park between ring checks: bounds added latency if an unpark is missed.
@@ -270,7 +270,7 @@ mod tests {
     fn prior_skips_unusable_samples_without_touching_its_state_and_resets_on_restart() {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/models/prior.json");
-        let loaded = crate::daemon::load_prior(&path, Some("SHORE30")).unwrap();
+        let loaded = crate::load_prior(&path, Some("SHORE30")).unwrap();
         assert_eq!(loaded.material, "shore30");
         let code = loaded.live.material_code;
         let mut reference = loaded.live.predictor.clone();

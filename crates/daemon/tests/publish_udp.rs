@@ -9,10 +9,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use contactd::clock;
-use contactd::daemon::sample::{ClassifiedSample, WrenchSample, flags};
-use contactd::publish::{PublishConfig, Publisher, PublisherHandle, StaticDestination};
 use contactd_classifier::Output;
+use contactd_daemon::clock;
+use contactd_daemon::publish::{PublishConfig, Publisher, PublisherHandle, StaticDestination};
+use contactd_daemon::sample::{ClassifiedSample, WrenchSample, flags};
 use contactd_fri::wire::{FriQuality, FriState};
 use contactd_subscriber::client::{ClientError, Message, SubscribeOptions, Subscriber, status};
 use contactd_subscriber::protocol::{
@@ -261,7 +261,7 @@ fn subscribe_and_receive_both_encodings() {
 }
 
 fn protocol_of(c: &ClassifiedSample) -> SampleRepr {
-    contactd::publish::to_wire(c)
+    contactd_daemon::publish::to_wire(c)
 }
 
 #[test]

@@ -26,8 +26,8 @@ use contactd_fri::session::{Accepted, Event, Session};
 use contactd_fri::socket::FriSocket;
 use contactd_fri::wire::{CMD_LEN, FriQuality, FriState, MsrRepr, RejectReason};
 
-use super::sample::{WrenchSample, flags};
 use crate::clock;
+use crate::sample::{WrenchSample, flags};
 use crate::telemetry::{LatencyExchange, REJECT_SLOTS, Telemetry};
 
 /// Receive buffer size: larger than a measurement so oversized datagrams are seen as such.

@@ -19,9 +19,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use contactd::daemon::rt::{RtLoop, reject_names};
-use contactd::daemon::sample::flags;
-use contactd::telemetry::{Telemetry, latency_exchange};
+use contactd_daemon::rt::{RtLoop, reject_names};
+use contactd_daemon::sample::flags;
+use contactd_daemon::telemetry::{Telemetry, latency_exchange};
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
@@ -227,15 +227,15 @@ fn rt_loop_does_not_allocate_after_warm_up() {
 
 #[test]
 fn classify_loop_with_classifier_and_prior_does_not_allocate() {
-    use contactd::daemon::classify::ClassifyLoop;
-    use contactd::daemon::sample::{ClassifiedSample, WrenchSample};
+    use contactd_daemon::classify::ClassifyLoop;
+    use contactd_daemon::sample::{ClassifiedSample, WrenchSample};
     use contactd_fri::wire::FriQuality;
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let text = std::fs::read_to_string(root.join("config/models/shore30.json")).unwrap();
     let model = contactd_classifier::Model::from_json(&text).unwrap();
     let prior =
-        contactd::daemon::load_prior(&root.join("config/models/prior.json"), Some("shore30"))
+        contactd_daemon::load_prior(&root.join("config/models/prior.json"), Some("shore30"))
             .unwrap();
     let run = contactd_recording::load_run(&root.join("sim/runs/shore30/run_05.mcap")).unwrap();
     let n = 3000.min(run.len());

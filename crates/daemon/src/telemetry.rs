@@ -33,7 +33,7 @@ pub fn new_histogram() -> Histogram<u64> {
         .expect("constant histogram bounds are valid")
 }
 
-/// Number of rejection-reason slots (indices come from [`crate::daemon::rt::reject_index`]).
+/// Number of rejection-reason slots (indices come from [`crate::rt::reject_index`]).
 pub const REJECT_SLOTS: usize = 16;
 
 /// Counters written by the FRI thread only.
@@ -161,7 +161,7 @@ pub struct Telemetry {
     started_mono_ns: u64,
     model_loaded: bool,
     prior_loaded: AtomicBool,
-    rt_applied: Mutex<crate::daemon::rtsetup::RtApplied>,
+    rt_applied: Mutex<crate::rtsetup::RtApplied>,
 }
 
 impl Telemetry {
@@ -220,7 +220,7 @@ impl Telemetry {
     }
 
     /// Stores what the RT setup achieved.
-    pub fn set_rt_applied(&self, applied: crate::daemon::rtsetup::RtApplied) {
+    pub fn set_rt_applied(&self, applied: crate::rtsetup::RtApplied) {
         if let Ok(mut p) = self.rt_applied.lock() {
             *p = applied;
         }

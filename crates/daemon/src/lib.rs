@@ -1,4 +1,15 @@
-//! The daemon: FRI thread → ring → classifier thread → (publisher ring, recorder ring).
+//! The contactd daemon: FRI thread → ring → classifier thread → (publisher ring, recorder ring).
+//!
+//! It owns every thread of a running daemon and the files and sockets they use: the FRI
+//! real-time loop ([`rt`]), the classifier thread ([`classify`]), the recorder ([`record`]), the
+//! publisher ([`publish`], the only tokio code), telemetry ([`telemetry`]), the validated
+//! configuration ([`config`]) and the one clock module ([`clock`]). The values its rings carry,
+//! [`WrenchSample`] and [`ClassifiedSample`], live at its root ([`sample`]) so no module imports
+//! upward.
+//!
+//! What it never does: parse command lines, print for a person or install a log subscriber
+//! (the `contactd` binary does), define a wire format (`contactd-fri` and
+//! `contactd-subscriber` do), or train a model.
 //!
 //! ```text
 //!  KRC ──UDP──▶ [fri-rt]  answer first, then push WrenchSample ──rtrb──▶ [classify]
@@ -19,10 +30,16 @@
 //! - Each counter has one writer; see [`crate::telemetry`].
 
 pub mod classify;
+pub mod clock;
+pub mod config;
+pub mod publish;
 pub mod record;
 pub mod rt;
 pub mod rtsetup;
 pub mod sample;
+pub mod telemetry;
+
+pub use sample::{ClassifiedSample, WrenchSample};
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -132,48 +149,6 @@ pub struct Summary {
     pub record_error: Option<String>,
     /// A thread that died (panicked), if any.
     pub failure: Option<String>,
-}
-
-impl Summary {
-    /// A compact human-readable rendering.
-    pub fn render(&self) -> String {
-        let s = &self.snapshot;
-        let fri = &s["fri"];
-        let seq = &s["sequence"];
-        let mut out = String::new();
-        out.push_str(&format!(
-            "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign\n",
-            fri["datagrams"], fri["accepted"], fri["replied"],
-            fri["answer_rate"].as_f64().unwrap_or(0.0), fri["rejected"], fri["foreign"]
-        ));
-        out.push_str(&format!(
-            "sequence: {} gaps ({} missing), {} duplicates, {} reordered, {} restarts; {} controller lost, {} fallbacks to MON\n",
-            seq["gaps"], seq["missing"], seq["duplicates"], seq["reordered"], seq["restarts"],
-            s["controller_lost"], s["fallbacks_to_mon"]
-        ));
-        let l = self.reply_latency;
-        out.push_str(&format!(
-            "reply latency (received → reply sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} replies)\n",
-            l.p50 as f64 / 1e3, l.p99 as f64 / 1e3, l.p999 as f64 / 1e3, l.max as f64 / 1e3, l.count
-        ));
-        let r = &s["rings"];
-        out.push_str(&format!(
-            "ring drops: FRI→classifier {}, →publisher {}, →recorder {}\n",
-            r["fri_to_classifier_drops"], r["to_publisher_drops"], r["to_recorder_drops"]
-        ));
-        match &self.recording {
-            Some(p) => out.push_str(&format!(
-                "recording: {} ({} samples)\n",
-                p.display(),
-                self.recorded
-            )),
-            None => out.push_str("recording: none\n"),
-        }
-        if let Some(e) = &self.record_error {
-            out.push_str(&format!("recorder error: {e}\n"));
-        }
-        out
-    }
 }
 
 /// A running daemon.
@@ -537,20 +512,4 @@ impl Drop for DaemonHandle {
         self.shutdown.store(true, Ordering::Relaxed);
         self.stop_telemetry.store(true, Ordering::Relaxed);
     }
-}
-
-/// Installs a `tracing` subscriber for the CLI (RUST_LOG, default `info`); a second call is a
-/// no-op.
-pub fn init_tracing() {
-    init_tracing_with_default("info");
-}
-
-/// As [`init_tracing`] with another default filter when RUST_LOG is unset.
-pub fn init_tracing_with_default(default: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
 }
