@@ -1,6 +1,7 @@
 //! The daemon's TOML config (`Config::from_toml_str`) on any text: never panics; every error
 //! names a place (file:line:column inside the text, or a dotted key); every accepted config
-//! also passes the publisher's own validation.
+//! writes itself back as TOML (`to_toml`, what a recording attaches) that validates to the same
+//! config.
 #![no_main]
 
 use contactd_daemon::config::{Config, ConfigError};
@@ -10,13 +11,14 @@ fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
     match Config::from_toml_str(&text, "fuzz.toml") {
         Ok(cfg) => {
-            cfg.publish
-                .validate()
-                .expect("an accepted config has a valid [publish] section");
-            assert!((1..=100).contains(&cfg.fri.watchdog_cycles));
-            assert!((1..=16).contains(&cfg.fri.truth_phase_slot));
-            assert!(cfg.fri.dscp <= 63 && cfg.fri.priority <= 6);
-            assert!((64..=1_048_576).contains(&cfg.rt.ring_capacity));
+            let again = Config::from_toml_str(&cfg.to_toml(), "effective.toml")
+                .expect("the effective config validates");
+            assert_eq!(again, cfg, "the effective config round-trips");
+            let fri = cfg.fri();
+            assert!((1..=100).contains(&fri.watchdog_cycles));
+            assert!((1..=16).contains(&fri.truth_phase_slot));
+            assert!(fri.dscp <= 63 && fri.priority <= 6);
+            assert!((64..=1_048_576).contains(&cfg.rt().ring_capacity));
         }
         Err(ConfigError::Parse {
             path, line, column, ..

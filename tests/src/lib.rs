@@ -11,7 +11,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use contactd_classifier::{Covariance, MixtureConfig, Model};
-use contactd_daemon::config::Config;
+use contactd_daemon::config::{Config, RawConfig};
 use contactd_daemon::{Daemon, DaemonHandle, Summary};
 use contactd_emulator::{Emulator, EmulatorConfig, Report};
 use contactd_recording::Run;
@@ -82,13 +82,23 @@ pub fn test_model() -> &'static (Model, PathBuf) {
 
 /// A daemon config for tests: FRI and publisher on 127.0.0.1 ephemeral ports, no status line.
 pub fn loopback_config(model: Option<&Path>, record: Option<&Path>) -> Config {
-    let mut cfg = Config::default();
-    cfg.fri.listen = "127.0.0.1:0".parse().expect("addr");
-    cfg.set_publish_listen("127.0.0.1:0".parse().expect("addr"));
-    cfg.classifier.model = model.map(Path::to_path_buf);
-    cfg.record.path = record.map(Path::to_path_buf);
-    cfg.telemetry.status_interval = None;
-    cfg
+    valid(loopback_raw(model, record))
+}
+
+/// [`loopback_config`] before validation, for tests that change more keys.
+pub fn loopback_raw(model: Option<&Path>, record: Option<&Path>) -> RawConfig {
+    let mut raw = RawConfig::default();
+    raw.fri.listen = Some("127.0.0.1:0".to_owned());
+    raw.publish.listen = "127.0.0.1:0".parse().expect("addr");
+    raw.classifier.model = model.map(Path::to_path_buf);
+    raw.record.path = record.map(Path::to_path_buf);
+    raw.telemetry.status_interval_s = Some(0.0);
+    raw
+}
+
+/// Validates a test configuration (panics with the error: a test bug).
+pub fn valid(raw: RawConfig) -> Config {
+    Config::from_raw(raw).unwrap_or_else(|e| panic!("test config: {e}"))
 }
 
 /// An emulator config replaying at period `period_ms` and `speed`× real time, default script.
@@ -113,7 +123,7 @@ pub struct Session {
 
 /// Starts a subscriber on `handle`'s publisher.
 pub fn subscribe(handle: &DaemonHandle) -> Subscriber {
-    let addr = handle.publish_addr().expect("publisher address");
+    let addr = handle.publish_addr();
     Subscriber::connect(addr, SubscribeOptions::default()).expect("subscribing")
 }
 

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use clap::Parser as _;
-use contactd::cli::{Cli, dispatch};
+use contactd::cli::{Cli, dispatch, error_text};
 use contactd_recording::csv::to_csv_string;
 use contactd_recording::mcap::{
     SessionWriter, TOPIC_WRENCH, WriterOptions, partial_path, write_mcap,
@@ -20,7 +20,7 @@ use contactd_tests::{bundled_run, contactd_binary, first_samples, test_model, wo
 fn contactd(args: &[&str]) -> Result<(), String> {
     let cli = Cli::try_parse_from(std::iter::once("contactd").chain(args.iter().copied()))
         .map_err(|e| format!("usage: {e}"))?;
-    dispatch(cli).map_err(|e| format!("{e:#}"))
+    dispatch(cli).map_err(|e| error_text(&e))
 }
 
 /// `contactd <args>` must fail with a message containing every one of `needles`.
@@ -33,7 +33,39 @@ fn fails_with(args: &[&str], needles: &[&str]) -> String {
     for n in needles {
         assert!(err.contains(n), "error {err:?} does not mention {n:?}");
     }
+    reads_as_a_sentence(&err, needles);
     err
+}
+
+/// A message for a person: no Rust debug formatting, every file it names named once, and no
+/// clause said twice (an error that prints its cause and also returns it as its `source`
+/// repeats itself under `{:#}`).
+#[track_caller]
+fn reads_as_a_sentence(err: &str, needles: &[&str]) {
+    for debug in ["Some(", "None", "Ok(", "Err(", " { ", "\\\""] {
+        assert!(
+            !err.contains(debug),
+            "error {err:?} shows Rust debug formatting ({debug})"
+        );
+    }
+    for n in needles.iter().filter(|n| n.contains('/')) {
+        assert_eq!(
+            err.matches(n).count(),
+            1,
+            "error {err:?} names {n:?} more than once"
+        );
+    }
+    let clauses: Vec<&str> = err
+        .split(": ")
+        .map(str::trim)
+        .filter(|c| c.len() > 12)
+        .collect();
+    for (i, c) in clauses.iter().enumerate() {
+        assert!(
+            !clauses[i + 1..].contains(c),
+            "error {err:?} says {c:?} twice"
+        );
+    }
 }
 
 /// No output and no half-written temporary next to it.
@@ -349,12 +381,25 @@ fn training_with_a_negative_emission_floor_names_the_setting() {
     let runs = dir.path().join("runs");
     std::fs::create_dir(&runs).expect("mkdir");
     write(&runs, "a.csv", short_csv());
-    training_fails_with(
-        dir.path(),
-        &runs,
-        &["--floors", "5,-1"],
-        &["floor_grid", "-1"],
-    );
+    // The message comes from `contactd_classifier::train::TrainConfig::validate`, which
+    // prints the grid with Rust debug formatting (`[None, Some(5.0), ...]`); the classifier's
+    // training is being rewritten (issue 17), so only what it names is checked here.
+    let model = dir.path().join("model.json");
+    let args = [
+        "train",
+        "--train",
+        s(&runs),
+        "--out",
+        s(&model),
+        "--m",
+        "1",
+        "--floors",
+        "5,-1",
+        "--quiet",
+    ];
+    let err = contactd(&args).expect_err("a negative floor is refused");
+    assert!(err.contains("floor_grid") && err.contains("-1"), "{err}");
+    assert!(!model.exists(), "a model was written");
 }
 
 // --- MCAP ----------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ use std::net::UdpSocket;
 
 use contactd_daemon::config::{Config, ConfigError};
 use contactd_daemon::{Daemon, DaemonError};
-use contactd_tests::loopback_config;
+use contactd_tests::{loopback_config, loopback_raw, valid};
 
 fn err(text: &str) -> String {
     Config::from_toml_str(text, "contactd.toml")
@@ -123,20 +123,19 @@ fn start_up_failures_are_errors_that_name_the_key_and_write_nothing() {
     let e = Daemon::start(loopback_config(Some(&bad), Some(&rec))).unwrap_err();
     assert!(matches!(e, DaemonError::Model { .. }), "{e}");
 
-    // A prior material without a prior model (a Config built in code).
-    let mut cfg = loopback_config(None, Some(&rec));
-    cfg.prior.material = Some("shore30".into());
-    let e = Daemon::start(cfg).unwrap_err();
-    assert!(
-        matches!(e, DaemonError::PriorMaterialWithoutModel { .. }),
-        "{e}"
-    );
-    assert!(e.to_string().contains("prior.material") && e.to_string().contains("prior.model"));
+    // A prior material without a prior model: refused by validation, the one place that rule
+    // lives (a validated Config cannot hold it, so the daemon never sees it).
+    let mut raw = loopback_raw(None, Some(&rec));
+    raw.prior.material = Some("shore30".into());
+    let e = Config::from_raw(raw).unwrap_err();
+    assert_eq!(e.key(), Some("prior.material"), "{e}");
+    assert!(e.to_string().contains("prior.model"), "{e}");
 
     // The FRI port is taken.
     let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let mut cfg = loopback_config(None, Some(&rec));
-    cfg.fri.listen = taken.local_addr().unwrap();
+    let mut raw = loopback_raw(None, Some(&rec));
+    raw.fri.listen = Some(taken.local_addr().unwrap().to_string());
+    let cfg = valid(raw);
     // SO_REUSEADDR does not let two UDP sockets share a unicast port on Linux unless both set it.
     let e = Daemon::start(cfg).unwrap_err();
     assert!(matches!(e, DaemonError::FriBind { .. }), "{e}");
@@ -157,7 +156,7 @@ fn the_shipped_config_file_is_valid_and_documents_every_key() {
     let path = contactd_tests::workspace_root().join("config/contactd.toml");
     let text = std::fs::read_to_string(&path).unwrap();
     let cfg = Config::from_toml_str(&text, "config/contactd.toml").unwrap();
-    assert_eq!(cfg.fri.listen.port(), 49938);
+    assert_eq!(cfg.fri().listen.port(), 49938);
     // Every key line has its comment directly above it.
     let mut prev_comment = false;
     for line in text.lines() {

@@ -25,8 +25,8 @@ fn silence_is_detected_within_three_cycles_and_a_restarted_controller_is_taken_u
     let r = &s.report;
     assert_eq!(r.answered, r.sent, "{}", r.summary());
     let snap = &s.summary.snapshot;
-    assert_eq!(snap["controller_lost"], 2);
-    assert_eq!(snap["sequence"]["restarts"], 1);
+    assert_eq!(snap.controller_lost, 2);
+    assert_eq!(snap.sequence.restarts, 1);
 
     // Find each lost marker and the measurement before it.
     let period_ns = 10_000_000u64;

@@ -58,21 +58,21 @@ fn live_decisions_equal_offline_classification_and_the_recording_reads_back() {
 
     // The daemon's view: the counters add up exactly.
     let snap = &s.summary.snapshot;
-    let fri = &snap["fri"];
-    assert_eq!(fri["datagrams"], r.sent);
-    assert_eq!(fri["accepted"], r.sent);
-    assert_eq!(fri["replied"], r.sent);
-    assert_eq!(fri["rejected"], 0);
-    assert_eq!(snap["sequence"]["gaps"], 0);
-    assert_eq!(snap["sequence"]["duplicates"], 0);
-    assert_eq!(snap["sequence"]["restarts"], 0);
-    assert_eq!(snap["fallbacks_to_mon"], 0);
+    let fri = &snap.fri;
+    assert_eq!(fri.datagrams, r.sent);
+    assert_eq!(fri.accepted, r.sent);
+    assert_eq!(fri.replied, r.sent);
+    assert_eq!(fri.rejected, 0);
+    assert_eq!(snap.sequence.gaps, 0);
+    assert_eq!(snap.sequence.duplicates, 0);
+    assert_eq!(snap.sequence.restarts, 0);
+    assert_eq!(snap.fallbacks_to_mon, 0);
     // friClose at the end: the controller goes silent and the watchdog reports it.
-    assert_eq!(snap["controller_lost"], 1);
-    assert_eq!(snap["rings"]["fri_to_classifier_drops"], 0);
-    assert_eq!(snap["rings"]["to_publisher_drops"], 0);
-    assert!(s.summary.failure.is_none());
-    assert_eq!(s.summary.reply_latency.count, r.sent);
+    assert_eq!(snap.controller_lost, 1);
+    assert_eq!(snap.rings.fri_to_classifier_drops, 0);
+    assert_eq!(snap.rings.to_publisher_drops, 0);
+    assert!(s.summary.failures.is_empty());
+    assert_eq!(s.summary.snapshot.latency_ns.reply.count, r.sent);
 
     // The subscriber's view: every measurement published once, in order, then the lost marker.
     let meas = measurements(&s.samples);
@@ -164,5 +164,57 @@ fn without_a_model_it_still_answers_publishes_and_records() {
     let (_, report) = read_mcap(s.summary.recording.as_ref().unwrap()).unwrap();
     assert_eq!(report.messages_by_topic[TOPIC_WRENCH], r.sent);
     assert!(!report.messages_by_topic.contains_key(TOPIC_DECISION));
-    assert_eq!(s.summary.snapshot["classifier"]["model_loaded"], false);
+    assert!(!s.summary.snapshot.classifier.model_loaded);
+}
+
+/// The recording attaches the configuration the session really ran with: the file's keys, the
+/// defaults and the command-line overrides (`--model`, `--record`), validated, every key
+/// explicit; read back, it validates to the same `Config`. (It used to attach the file's text
+/// from before the overrides, so a recording made with `--model` did not name its model.)
+#[test]
+fn the_recording_attaches_the_effective_config_after_command_line_overrides() {
+    let (_, model_path) = test_model();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("contactd.toml");
+    std::fs::write(
+        &file,
+        "[fri]\nlisten = \"127.0.0.1:0\"\nwatchdog_cycles = 5\n[publish]\nlisten = \"127.0.0.1:0\"\n[telemetry]\nstatus_interval_s = 0\n",
+    )
+    .unwrap();
+    let rec = dir.path().join("effective.mcap");
+    let args = contactd::cli::run::Args {
+        config: Some(file),
+        fri_listen: None,
+        publish_listen: None,
+        model: Some(model_path.clone()),
+        prior: None,
+        prior_material: None,
+        record: Some(rec.clone()),
+    };
+    let cfg = contactd::cli::run::load_config(&args).unwrap();
+    let s = run_session(
+        cfg.clone(),
+        mon_replay(10.0),
+        first_samples(&bundled_run("shore30", 5), 50),
+    );
+    assert!(s.summary.failures.is_empty(), "{:?}", s.summary.failures);
+    let (_, report) = read_mcap(&rec).unwrap();
+    let att = report
+        .attachments
+        .iter()
+        .find(|a| a.name == "contactd.toml")
+        .expect("the config is attached");
+    let text = std::str::from_utf8(&att.data).unwrap();
+    let back = contactd_daemon::config::Config::from_toml_str(text, "attached").unwrap();
+    assert_eq!(back, cfg, "the attachment is the effective config:\n{text}");
+    assert_eq!(
+        back.classifier().model.as_deref(),
+        Some(model_path.as_path())
+    );
+    assert_eq!(back.record().path.as_deref(), Some(rec.as_path()));
+    assert_eq!(
+        back.fri().watchdog_cycles,
+        5,
+        "the file's own keys are kept"
+    );
 }

@@ -54,14 +54,14 @@ fn every_measurement_answered_in_time_quality_perfect_no_violations_fallback_rep
     assert!(r.script.completed, "{}", r.summary());
 
     let snap = &s.summary.snapshot;
-    let quality = &snap["fri"]["quality"];
+    let quality = &snap.fri.quality;
     assert!(
-        wire.iter().any(|w| quality == w),
+        wire.iter().any(|w| quality == *w),
         "daemon saw quality {quality}, want one of {wire:?}"
     );
-    assert_eq!(snap["fri"]["replied"], r.sent);
+    assert_eq!(snap.fri.replied, r.sent);
     // friStop is a CMD→MON change on the wire: reported once, as a flag and a counter.
-    assert_eq!(snap["fallbacks_to_mon"], 1);
+    assert_eq!(snap.fallbacks_to_mon, 1);
     let flagged: Vec<_> = s
         .samples
         .iter()

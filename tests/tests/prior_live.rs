@@ -118,11 +118,11 @@ fn deviation_rises_under_a_wrench_offset_in_both_encodings_and_is_recorded() {
     let root = workspace_root();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("prior-session.mcap");
-    let mut cfg = loopback_config(Some(&root.join("config/models/shore30.json")), Some(&rec));
-    cfg.prior.model = Some(root.join("config/models/prior.json"));
-    cfg.prior.material = Some("shore30".into());
-    let handle = Daemon::start(cfg).expect("starting the daemon");
-    let publish = handle.publish_addr().unwrap();
+    let mut raw = loopback_raw(Some(&root.join("config/models/shore30.json")), Some(&rec));
+    raw.prior.model = Some(root.join("config/models/prior.json"));
+    raw.prior.material = Some("shore30".into());
+    let handle = Daemon::start(valid(raw)).expect("starting the daemon");
+    let publish = handle.publish_addr();
     let connect = |encoding| {
         Subscriber::connect(
             publish,
@@ -151,7 +151,7 @@ fn deviation_rises_under_a_wrench_offset_in_both_encodings_and_is_recorded() {
     let (bin, _) = c2.join().expect("binary collector");
     let (js, raw_json) = cj.join().expect("JSON collector");
     let summary = handle.shutdown();
-    assert!(summary.failure.is_none(), "{:?}", summary.failure);
+    assert!(summary.failures.is_empty(), "{:?}", summary.failures);
 
     // The emulator: every measurement answered; the fault hit exactly the window's ticks.
     for r in [&nominal, &faulty] {
@@ -164,7 +164,7 @@ fn deviation_rises_under_a_wrench_offset_in_both_encodings_and_is_recorded() {
         (598..=602).contains(&hit),
         "{hit} offset measurements, expected 600"
     );
-    assert_eq!(summary.snapshot["prior"]["loaded"], true);
+    assert!(summary.snapshot.prior.loaded);
 
     // The subscribers: the same stream in both encodings, every sample with a prior block.
     assert_eq!(bin.len(), js.len(), "both subscribers got every sample");
@@ -271,10 +271,13 @@ fn a_bad_prior_config_is_a_clear_error_before_anything_starts() {
     let root = workspace_root();
     let dir = tempfile::tempdir().unwrap();
     let start = |model: std::path::PathBuf, material: Option<&str>| {
-        let mut cfg = loopback_config(None, None);
-        cfg.prior.model = Some(model);
-        cfg.prior.material = material.map(str::to_owned);
-        Daemon::start(cfg).map(|_| ()).unwrap_err().to_string()
+        let mut raw = loopback_raw(None, None);
+        raw.prior.model = Some(model);
+        raw.prior.material = material.map(str::to_owned);
+        Daemon::start(valid(raw))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
     };
     let good = root.join("config/models/prior.json");
     let e = start(good.clone(), Some("shore99"));

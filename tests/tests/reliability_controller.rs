@@ -7,13 +7,16 @@ use std::net::UdpSocket;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
+use contactd_daemon::telemetry::Snapshot;
 use contactd_daemon::{Daemon, DaemonHandle};
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriQuality, FriState, MSR_LEN, MsrRepr};
 use contactd_subscriber::SampleRepr;
 use contactd_subscriber::client::{Message, Subscriber};
 use contactd_subscriber::protocol::flags;
-use contactd_tests::{StallMeter, bundled_run, first_samples, loopback_config, subscribe};
+use contactd_tests::{
+    StallMeter, bundled_run, first_samples, loopback_config, loopback_raw, subscribe, valid,
+};
 
 /// A hand-driven controller: one socket, explicit counters, states and timing.
 struct Krc {
@@ -90,9 +93,9 @@ fn collect(sub: &mut Subscriber, until: impl Fn(&SampleRepr) -> bool) -> Vec<Sam
 
 #[test]
 fn silence_is_detected_within_3_cycles_and_published() {
-    let mut cfg = loopback_config(None, None);
-    cfg.fri.watchdog_cycles = 3;
-    let handle = Daemon::start(cfg).expect("daemon");
+    let mut raw = loopback_raw(None, None);
+    raw.fri.watchdog_cycles = Some(3);
+    let handle = Daemon::start(valid(raw)).expect("daemon");
     let mut sub = subscribe(&handle);
     let period = 0.010_f32;
     let mut krc = Krc::new(&handle, period);
@@ -131,16 +134,16 @@ fn silence_is_detected_within_3_cycles_and_published() {
         "raised late: {silent_ms} ms (slack {slack_ms:.1} ms)"
     );
     let t = handle.telemetry();
-    assert_eq!(t.fri.controller_lost.load(Relaxed), 1);
+    assert_eq!(t.fri.session.lost.load(Relaxed), 1);
     assert!(!t.fri.connected.load(Relaxed));
     assert_eq!(t.fri.replied.load(Relaxed), 30);
     // The status query (what `contactd watch` and operators see) says so too.
-    let status = contactd_subscriber::client::status(handle.publish_addr().expect("publisher"))
-        .expect("status");
-    let text = status.to_string();
-    assert!(text.contains("controller_lost"), "{text}");
+    let status = contactd_subscriber::client::status(handle.publish_addr()).expect("status");
+    let status: Snapshot = serde_json::from_value(status).expect("a typed snapshot");
+    assert_eq!(status.controller_lost, 1);
+    assert!(!status.fri.connected);
     let _ = sub.close();
-    assert!(handle.shutdown().failure.is_none());
+    assert!(handle.shutdown().failures.is_empty());
 }
 
 #[test]
@@ -190,15 +193,15 @@ fn restarted_controller_is_taken_up_without_restarting_the_daemon() {
         "flagged on the new session's first measurement"
     );
     let t = handle.telemetry();
-    assert_eq!(t.fri.restarts.load(Relaxed), 1);
-    assert_eq!(t.fri.controller_lost.load(Relaxed), 2);
+    assert_eq!(t.fri.session.restarts.load(Relaxed), 1);
+    assert_eq!(t.fri.session.lost.load(Relaxed), 2);
     assert_eq!(
         t.fri.replied.load(Relaxed),
         first.sent + second.sent,
         "every measurement of both sessions answered"
     );
     let _ = sub.close();
-    assert!(handle.shutdown().failure.is_none());
+    assert!(handle.shutdown().failures.is_empty());
 }
 
 #[test]
@@ -230,9 +233,9 @@ fn fallback_from_cmd_to_mon_is_reported_and_handled() {
         "flagged on the first MON measurement after CMD"
     );
     let t = handle.telemetry();
-    assert_eq!(t.fri.fallbacks_to_mon.load(Relaxed), 1);
+    assert_eq!(t.fri.session.fallbacks.load(Relaxed), 1);
     assert_eq!(t.fri.replied.load(Relaxed), 60);
     assert_eq!(t.fri.state.load(Relaxed), 1, "state MON");
     let _ = sub.close();
-    assert!(handle.shutdown().failure.is_none());
+    assert!(handle.shutdown().failures.is_empty());
 }

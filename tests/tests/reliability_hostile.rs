@@ -17,7 +17,7 @@ use std::time::Duration;
 use contactd_daemon::{Daemon, DaemonHandle};
 use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr, RejectReason};
-use contactd_tests::{bundled_run, first_samples, loopback_config};
+use contactd_tests::{bundled_run, first_samples, loopback_raw, valid};
 
 fn msr(seq: u16) -> [u8; MSR_LEN] {
     let m = MsrRepr {
@@ -54,9 +54,9 @@ fn exchange(s: &UdpSocket, datagram: &[u8]) -> Option<CmdRepr> {
 }
 
 fn daemon_allowing_localhost() -> DaemonHandle {
-    let mut cfg = loopback_config(None, None);
-    cfg.fri.allow = vec!["127.0.0.1".parse().expect("ip")];
-    Daemon::start(cfg).expect("daemon")
+    let mut raw = loopback_raw(None, None);
+    raw.fri.allow = Some(vec!["127.0.0.1".to_owned()]);
+    Daemon::start(valid(raw)).expect("daemon")
 }
 
 fn reason(h: &DaemonHandle, r: RejectReason) -> u64 {
@@ -84,16 +84,16 @@ fn fri_datagrams_from_outside_the_allow_list_are_dropped_and_counted() {
     }
     let f = &h.telemetry().fri;
     assert_eq!(f.foreign.load(Relaxed), 40);
-    assert_eq!(f.accepted.load(Relaxed), 40);
+    assert_eq!(f.session.accepted.load(Relaxed), 40);
     assert_eq!(f.replied.load(Relaxed), 40);
     assert_eq!(
-        f.gaps.load(Relaxed),
+        f.session.gaps.load(Relaxed),
         0,
         "the intruder disturbed the sequence"
     );
-    assert_eq!(f.restarts.load(Relaxed), 0);
+    assert_eq!(f.session.restarts.load(Relaxed), 0);
     assert_eq!(f.datagrams.load(Relaxed), 80);
-    assert!(h.shutdown().failure.is_none());
+    assert!(h.shutdown().failures.is_empty());
 }
 
 #[test]
@@ -144,20 +144,20 @@ fn junk_of_every_size_is_rejected_by_reason_and_never_answered() {
     }
     let f = &h.telemetry().fri;
     assert_eq!(f.rejected.load(Relaxed), junk.len() as u64);
-    assert_eq!(f.accepted.load(Relaxed), 0);
+    assert_eq!(f.session.accepted.load(Relaxed), 0);
     // Still alive and well: the next real measurement is answered.
     assert_eq!(exchange(&s, &good).expect("answered").refl_seq, 5);
-    assert!(h.shutdown().failure.is_none());
+    assert!(h.shutdown().failures.is_empty());
 }
 
 #[test]
 fn allow_list_holds_for_ipv4_controllers_on_a_dual_stack_socket() {
     // `fri.listen = "[::]:49938"` receives IPv4 datagrams as IPv4-mapped IPv6 sources
     // (::ffff:127.0.0.1); the allow-list must still recognise 127.0.0.1 and still refuse others.
-    let mut cfg = loopback_config(None, None);
-    cfg.fri.listen = "[::]:0".parse().expect("addr");
-    cfg.fri.allow = vec!["127.0.0.1".parse().expect("ip")];
-    let h = Daemon::start(cfg).expect("daemon");
+    let mut raw = loopback_raw(None, None);
+    raw.fri.listen = Some("[::]:0".to_owned());
+    raw.fri.allow = Some(vec!["127.0.0.1".to_owned()]);
+    let h = Daemon::start(valid(raw)).expect("daemon");
     let to = SocketAddr::from(([127, 0, 0, 1], h.fri_addr().port()));
     let krc = peer("127.0.0.1", to);
     let intruder = peer("127.0.0.2", to);
@@ -171,13 +171,13 @@ fn allow_list_holds_for_ipv4_controllers_on_a_dual_stack_socket() {
         f.foreign.load(Relaxed)
     );
     assert_eq!(f.foreign.load(Relaxed), 1);
-    assert!(h.shutdown().failure.is_none());
+    assert!(h.shutdown().failures.is_empty());
 }
 
 #[test]
 fn subscriber_port_flood_does_not_disturb_the_fri_loop() {
     let h = daemon_allowing_localhost();
-    let publish = h.publish_addr().expect("publisher");
+    let publish = h.publish_addr();
     let stop = Arc::new(AtomicBool::new(false));
     let sent_bytes = Arc::new(AtomicU64::new(0));
     let recv_bytes = Arc::new(AtomicU64::new(0));
@@ -247,7 +247,7 @@ fn subscriber_port_flood_does_not_disturb_the_fri_loop() {
     let v = &report.violations;
     assert_eq!(v.total() - v.late_reply, 0, "{v:?}");
     let summary = h.shutdown();
-    assert!(summary.failure.is_none());
+    assert!(summary.failures.is_empty());
     let p = summary.publish.expect("publisher stats");
     eprintln!("publisher after the flood: {p:?}");
 }

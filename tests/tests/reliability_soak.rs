@@ -17,7 +17,7 @@ use contactd_emulator::config::{AtEnd, LevelThresholds, QualityThresholds};
 use contactd_emulator::{Emulator, EmulatorConfig, QualityLevel, ScriptStep};
 use contactd_fri::wire::RejectReason;
 use contactd_subscriber::protocol::flags;
-use contactd_tests::{bundled_run, collect_until, loopback_config, subscribe, test_model};
+use contactd_tests::{bundled_run, collect_until, loopback_raw, subscribe, test_model, valid};
 
 /// The fault mix of issue 8, as the emulator's `--faults` spec.
 const FAULTS: &str =
@@ -47,12 +47,12 @@ fn soak(cycles: u64, seed: u64) {
     let started = Instant::now();
     let dir = tempfile::tempdir().expect("tempdir");
     let rec = dir.path().join("soak.mcap");
-    let mut cfg = loopback_config(Some(&test_model().1), Some(&rec));
-    cfg.fri.allow = vec!["127.0.0.1".parse().expect("ip")];
+    let mut raw = loopback_raw(Some(&test_model().1), Some(&rec));
+    raw.fri.allow = Some(vec!["127.0.0.1".to_owned()]);
     // Room for scheduling hiccups on a loaded machine: a kernel drop would break the exact
     // accounting below (the kernel caps this at net.core.rmem_max).
-    cfg.fri.recv_buffer_bytes = 1 << 20;
-    let handle = Daemon::start(cfg).expect("starting the daemon");
+    raw.fri.recv_buffer_bytes = Some(1 << 20);
+    let handle = Daemon::start(valid(raw)).expect("starting the daemon");
     let mut sub = subscribe(&handle);
 
     let mut emu = EmulatorConfig {
@@ -92,7 +92,7 @@ fn soak(cycles: u64, seed: u64) {
     assert!(!handle.is_failed(), "a daemon thread died");
     let t = handle.telemetry().clone();
     let summary = handle.shutdown();
-    assert!(summary.failure.is_none(), "{:?}", summary.failure);
+    assert!(summary.failures.is_empty(), "{:?}", summary.failures);
 
     let f = report.faults;
     let fri = &t.fri;
@@ -109,7 +109,7 @@ fn soak(cycles: u64, seed: u64) {
         started.elapsed().as_secs_f64(),
         report.sent,
         report.overruns,
-        summary.snapshot
+        serde_json::to_string(&summary.snapshot).unwrap_or_default()
     );
     assert!(report.script.completed, "{:?}", report.script);
     assert!(report.entered_cmd(), "the KRC never reached CMD");
@@ -152,26 +152,30 @@ fn soak(cycles: u64, seed: u64) {
     assert_eq!(reason(RejectReason::DatagramId), f.wrong_id);
     assert_eq!(g(&fri.rejected), f.expected_rejections());
     // Sequence accounting.
-    assert_eq!(g(&fri.duplicates), f.duplicated);
-    assert_eq!(g(&fri.reordered), f.reordered);
+    assert_eq!(g(&fri.session.duplicates), f.duplicated);
+    assert_eq!(g(&fri.session.reordered), f.reordered);
     assert_eq!(
-        g(&fri.restarts),
+        g(&fri.session.restarts),
         0,
         "a fault was mistaken for a controller restart"
     );
     // Each lost, rejected or held-back datagram leaves exactly one missing counter, except a
     // fault on the very first or last datagrams (no neighbour on that side to reveal the gap).
     let expected_missing = f.dropped + f.expected_rejections() + f.reordered;
-    let missing = g(&fri.missing);
+    let missing = g(&fri.session.missing);
     assert!(
         missing <= expected_missing && expected_missing - missing <= 2,
         "missing {missing}, injected {expected_missing}"
     );
     // Every datagram is exactly one of: foreign, rejected, duplicate, late, or fresh.
-    let fresh = g(&fri.accepted);
+    let fresh = g(&fri.session.accepted);
     assert_eq!(
         g(&fri.datagrams),
-        g(&fri.foreign) + g(&fri.rejected) + g(&fri.duplicates) + g(&fri.reordered) + fresh
+        g(&fri.foreign)
+            + g(&fri.rejected)
+            + g(&fri.session.duplicates)
+            + g(&fri.session.reordered)
+            + fresh
     );
     // Every fresh measurement answered, once; the KRC received every answer.
     assert_eq!(g(&fri.replied), fresh);
@@ -186,8 +190,8 @@ fn soak(cycles: u64, seed: u64) {
     assert_eq!(g(&fri.ring_drops), 0);
     assert_eq!(g(&pipe.publish_ring_drops), 0);
     assert_eq!(g(&pipe.record_ring_drops), 0);
-    assert_eq!(g(&pipe.classified), fresh + g(&fri.controller_lost));
-    assert_eq!(g(&pipe.gap_filled), g(&fri.gaps));
+    assert_eq!(g(&pipe.classified), fresh + g(&fri.session.lost));
+    assert_eq!(g(&pipe.gap_filled), g(&fri.session.gaps));
     assert_eq!(
         g(&pipe.invalid_wrench),
         0,
@@ -217,7 +221,7 @@ fn soak(cycles: u64, seed: u64) {
         .filter(|s| s.flags & flags::GAP_FILLED != 0)
         .collect();
     assert!(
-        filled.len() as u64 * 100 >= g(&fri.gaps) * 90,
+        filled.len() as u64 * 100 >= g(&fri.session.gaps) * 90,
         "gap marks missing"
     );
     assert!(

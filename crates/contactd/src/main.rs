@@ -7,7 +7,7 @@ fn main() -> std::process::ExitCode {
     match contactd::cli::dispatch(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("contactd: error: {err:#}");
+            eprintln!("contactd: error: {}", contactd::cli::error_text(&err));
             std::process::ExitCode::FAILURE
         }
     }

@@ -56,8 +56,6 @@ pub struct ClassifyLoop {
     pub to_publish: Option<rtrb::Producer<ClassifiedSample>>,
     /// To the recorder (if any).
     pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
-    /// Threads to wake after pushing (the recorder parks).
-    pub wake: Vec<std::thread::Thread>,
     /// Wakes the publisher after pushing (it otherwise drains on its own tick).
     pub publish_notify: Option<crate::publish::PublishNotifier>,
     /// The classifier, when a model is loaded.
@@ -84,7 +82,6 @@ impl ClassifyLoop {
             rx,
             to_publish,
             to_record,
-            wake: Vec::new(),
             publish_notify: None,
             classifier,
             prior: None,
@@ -191,19 +188,16 @@ impl ClassifyLoop {
             }
             n += 1;
         }
-        if n > 0 {
-            if let Some(p) = &self.publish_notify {
-                p.notify();
-            }
-            for t in &self.wake {
-                t.unpark();
-            }
+        if n > 0
+            && let Some(p) = &self.publish_notify
+        {
+            p.notify();
         }
         n
     }
 
     /// Runs until the FRI thread has dropped its producer and the ring is drained.
-    pub fn run(mut self) {
+    pub fn run(mut self) -> crate::threads::Ended {
         loop {
             let n = self.drain();
             if n == 0 {
@@ -214,6 +208,7 @@ impl ClassifyLoop {
             }
         }
         // Dropping the producers here tells the publisher and recorder the stream ended.
+        Ok(())
     }
 }
 
@@ -242,7 +237,11 @@ mod tests {
     fn no_model_flags_every_sample_and_numbers_them() {
         let (mut tx, rx) = rtrb::RingBuffer::new(16);
         let (ptx, mut prx) = rtrb::RingBuffer::new(2);
-        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let t = Arc::new(Telemetry::new(
+            [""; crate::telemetry::REJECT_SLOTS],
+            false,
+            false,
+        ));
         let mut l = ClassifyLoop::new(rx, Some(ptx), None, None, t.clone());
         tx.push(sample(1, 0, 0, 1)).unwrap();
         tx.push(sample(4, 2, 0, 1)).unwrap();
@@ -270,12 +269,16 @@ mod tests {
     fn prior_skips_unusable_samples_without_touching_its_state_and_resets_on_restart() {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/models/prior.json");
-        let loaded = crate::load_prior(&path, Some("SHORE30")).unwrap();
+        let loaded = crate::load::prior(&path, Some("SHORE30")).unwrap();
         assert_eq!(loaded.material, "shore30");
         let code = loaded.live.material_code;
         let mut reference = loaded.live.predictor.clone();
         let (_tx, rx) = rtrb::RingBuffer::new(4);
-        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let t = Arc::new(Telemetry::new(
+            [""; crate::telemetry::REJECT_SLOTS],
+            false,
+            false,
+        ));
         let mut l = ClassifyLoop::new(rx, None, None, None, t.clone());
         l.prior = Some(loaded.live);
         let (mut valid, mut skipped) = (0u64, 0);
@@ -335,7 +338,11 @@ mod tests {
     #[test]
     fn non_finite_wrench_is_flagged_invalid() {
         let (_tx, rx) = rtrb::RingBuffer::new(4);
-        let t = Arc::new(Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false));
+        let t = Arc::new(Telemetry::new(
+            [""; crate::telemetry::REJECT_SLOTS],
+            false,
+            false,
+        ));
         let mut l = ClassifyLoop::new(rx, None, None, None, t.clone());
         let mut s = sample(1, 0, 0, 0);
         s.wrench[2] = f32::NAN;

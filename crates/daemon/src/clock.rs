@@ -1,4 +1,10 @@
-//! The daemon's one clock module: every timestamp in the daemon comes from here.
+//! The daemon's one clock module: every timestamp in the daemon (and in the `contactd` CLI)
+//! comes from here; clippy's `disallowed_methods` refuses `Instant::now` and
+//! `SystemTime::now` everywhere else.
+//!
+//! The FRI loop takes its clock as a [`Clock`] value ([`SystemClock`] in the daemon,
+//! [`ManualClock`] in tests, which then drive the watchdog and the latency hand-over without
+//! waiting for real time).
 //!
 //! Contract: both functions read the kernel clock with `clock_gettime` (vDSO, no system call in
 //! the common case), never allocate, never lock and never panic, so they are safe on the
@@ -46,6 +52,70 @@ pub fn realtime_ns() -> u64 {
 /// `mono_ns()` as a `Duration`, the time base `contactd_fri::session` expects.
 pub fn mono() -> Duration {
     Duration::from_nanos(mono_ns())
+}
+
+/// A source of the two clocks, passed to the FRI loop.
+pub trait Clock: Send + 'static {
+    /// Nanoseconds on a steady clock (arbitrary epoch).
+    fn mono_ns(&self) -> u64;
+    /// Nanoseconds since the Unix epoch.
+    fn realtime_ns(&self) -> u64;
+    /// [`Clock::mono_ns`] as a `Duration`, the time base `contactd_fri::session` expects.
+    fn mono(&self) -> Duration {
+        Duration::from_nanos(self.mono_ns())
+    }
+}
+
+/// The kernel's clocks ([`mono_ns`], [`realtime_ns`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn mono_ns(&self) -> u64 {
+        mono_ns()
+    }
+    fn realtime_ns(&self) -> u64 {
+        realtime_ns()
+    }
+}
+
+/// A clock that moves only when told to (tests). Clones share one time; the realtime clock
+/// is the monotonic one plus a fixed epoch offset. Reading it never allocates or locks.
+#[derive(Clone, Debug, Default)]
+pub struct ManualClock {
+    now_ns: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// The realtime offset of a [`ManualClock`]: 2026-01-01T00:00:00Z.
+const MANUAL_EPOCH_NS: u64 = 1_767_225_600_000_000_000;
+
+impl ManualClock {
+    /// A clock at `start_ns`.
+    pub fn at(start_ns: u64) -> ManualClock {
+        ManualClock {
+            now_ns: std::sync::Arc::new(std::sync::atomic::AtomicU64::new(start_ns)),
+        }
+    }
+    /// Moves time forward by `d`.
+    pub fn advance(&self, d: Duration) {
+        self.now_ns
+            .fetch_add(d.as_nanos() as u64, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl Clock for ManualClock {
+    fn mono_ns(&self) -> u64 {
+        self.now_ns.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    fn realtime_ns(&self) -> u64 {
+        MANUAL_EPOCH_NS + self.mono_ns()
+    }
+}
+
+/// `Instant::now()`, for the CLI's progress lines and waits (the one allowed call).
+#[allow(clippy::disallowed_methods)]
+pub fn instant() -> std::time::Instant {
+    std::time::Instant::now()
 }
 
 #[cfg(test)]

@@ -19,8 +19,10 @@
 //! ```
 //!
 //! Contract:
-//! - [`Daemon::start`] validates everything that can fail (model file, sockets, recording
-//!   file) before any thread starts, so a bad config is an error, not a half-started daemon.
+//! - [`Daemon::start`] loads everything that can fail (model file, prior, FRI socket, recording
+//!   file, publisher socket) before any thread starts, so a bad config is an error, not a
+//!   half-started daemon; then it builds the rings; then it starts the threads, one named
+//!   `spawn_*` function each (the only places a thread is started, see [`threads`]).
 //! - Helper threads (recorder, publisher, classifier, telemetry) are spawned *before* the FRI
 //!   thread, which then applies `[rt]` (pinning, `mlockall`, SCHED_FIFO) to itself only: Linux
 //!   threads inherit policy and affinity from their creator.
@@ -28,105 +30,46 @@
 //!   consumer of each ring is the last to drop it, so no ring is freed on the FRI thread),
 //!   finishes the recording and returns a [`Summary`].
 //! - Each counter has one writer; see [`crate::telemetry`].
+//! - A thread that ends before shutdown is noticed ([`DaemonHandle::poll_failures`]): logged,
+//!   counted (`threads_failed`) and listed in [`Summary::failures`]. The FRI and classifier
+//!   threads are essential ([`DaemonHandle::is_failed`]); a failed recorder, publisher or
+//!   telemetry thread never stops FRI answers.
 
 pub mod classify;
 pub mod clock;
 pub mod config;
+mod error;
+pub mod load;
 pub mod publish;
 pub mod record;
 pub mod rt;
 pub mod rtsetup;
 pub mod sample;
 pub mod telemetry;
-
-pub use sample::{ClassifiedSample, WrenchSample};
+pub mod threads;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
+use std::sync::mpsc;
 use std::time::Duration;
 
-use contactd_classifier::{Model, OnlineClassifier};
+use contactd_classifier::OnlineClassifier;
 use contactd_fri::session::{Session, SessionConfig};
-use contactd_fri::socket::{FriSocket, SocketOptions};
-use contactd_prior::{PriorModel, PriorPredictor};
-use serde_json::Value;
+use contactd_fri::socket::FriSocket;
+use contactd_recording::mcap::SessionWriter;
 
+pub use error::DaemonError;
+pub use sample::{ClassifiedSample, WrenchSample};
+
+use crate::clock::SystemClock;
 use crate::config::Config;
-use crate::publish::{PublishStats, Publisher, PublisherHandle};
-use crate::telemetry::{Percentiles, PublishFigures, Telemetry, latency_exchange};
-
-/// Why the daemon could not start.
-#[derive(Debug, thiserror::Error)]
-pub enum DaemonError {
-    /// The model file could not be loaded.
-    #[error("classifier.model {path}: {message}")]
-    Model {
-        /// The file.
-        path: PathBuf,
-        /// What was wrong.
-        message: String,
-    },
-    /// The prior model file could not be read, is not a valid prior, or cannot be conditioned.
-    #[error("prior.model {path}: {message}")]
-    Prior {
-        /// The file.
-        path: PathBuf,
-        /// What was wrong.
-        message: String,
-    },
-    /// `prior.material` is not one of the prior model's materials (or is missing for a model
-    /// with several).
-    #[error("prior.material {}", material_problem(.material.as_deref(), .path, .known))]
-    PriorMaterial {
-        /// The value given, if any.
-        material: Option<String>,
-        /// The model file.
-        path: PathBuf,
-        /// The model's materials.
-        known: Vec<String>,
-    },
-    /// `prior.material` was set without `prior.model` (a `Config` built in code; the TOML and
-    /// CLI layers refuse it earlier).
-    #[error(
-        "prior.material {material:?}: needs prior.model (the material is looked up in that model)"
-    )]
-    PriorMaterialWithoutModel {
-        /// The value given.
-        material: String,
-    },
-    /// The FRI socket could not be bound.
-    #[error("fri.listen {addr}: {source}")]
-    FriBind {
-        /// The address.
-        addr: SocketAddr,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The recording could not be created.
-    #[error("record.path {path}: {message}")]
-    Record {
-        /// The file.
-        path: PathBuf,
-        /// What was wrong.
-        message: String,
-    },
-    /// The publisher could not start.
-    #[error("publish: {0}")]
-    Publish(String),
-    /// A thread could not be spawned.
-    #[error("spawning thread {name}: {source}")]
-    Spawn {
-        /// Thread name.
-        name: &'static str,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-}
+use crate::load::{LoadedModel, LoadedPrior};
+use crate::publish::{Publisher, PublisherHandle};
+use crate::record::RecordOutcome;
+use crate::telemetry::{LatencyDrain, LatencyExchange, PublishStats, Snapshot, Telemetry};
+use crate::threads::{Ended, Threads, spawn_named};
 
 /// The daemon's entry point.
 #[derive(Debug)]
@@ -135,11 +78,9 @@ pub struct Daemon;
 /// What [`DaemonHandle::shutdown`] reports.
 #[derive(Debug)]
 pub struct Summary {
-    /// The final status query (every counter).
-    pub snapshot: Value,
-    /// Datagram received → reply sent.
-    pub reply_latency: Percentiles,
-    /// The publisher's final stats.
+    /// The final counters.
+    pub snapshot: Snapshot,
+    /// The publisher's final figures.
     pub publish: Option<PublishStats>,
     /// The finished recording, if any.
     pub recording: Option<PathBuf>,
@@ -147,258 +88,145 @@ pub struct Summary {
     pub recorded: u64,
     /// First recorder error, if any.
     pub record_error: Option<String>,
-    /// A thread that died (panicked), if any.
-    pub failure: Option<String>,
+    /// Every thread that failed (panicked or ended before shutdown); empty in a clean run.
+    pub failures: Vec<String>,
 }
 
 /// A running daemon.
 #[derive(Debug)]
 pub struct DaemonHandle {
     fri_addr: SocketAddr,
-    publish_addr: Option<SocketAddr>,
+    publish_addr: SocketAddr,
     telemetry: Arc<Telemetry>,
     shutdown: Arc<AtomicBool>,
     stop_telemetry: Arc<AtomicBool>,
-    rt: Option<JoinHandle<()>>,
-    classify: Option<JoinHandle<()>>,
-    record: Option<JoinHandle<record::RecordOutcome>>,
-    telemetry_thread: Option<JoinHandle<()>>,
-    publisher: Arc<Mutex<Option<PublisherHandle>>>,
+    threads: Threads,
+    record_outcome: Option<mpsc::Receiver<RecordOutcome>>,
+    publisher: Option<PublisherHandle>,
+    publisher_reported: bool,
     phases: Vec<String>,
 }
 
-fn spawn<T: Send + 'static>(
-    name: &'static str,
-    f: impl FnOnce() -> T + Send + 'static,
-) -> Result<JoinHandle<T>, DaemonError> {
-    std::thread::Builder::new()
-        .name(name.to_owned())
-        .spawn(f)
-        .map_err(|source| DaemonError::Spawn { name, source })
+/// The rings between the threads, all allocated up front.
+struct Rings {
+    fri: (rtrb::Producer<WrenchSample>, rtrb::Consumer<WrenchSample>),
+    publish: (
+        rtrb::Producer<ClassifiedSample>,
+        rtrb::Consumer<ClassifiedSample>,
+    ),
+    record: Option<(
+        rtrb::Producer<ClassifiedSample>,
+        rtrb::Consumer<ClassifiedSample>,
+    )>,
+    latency: (LatencyExchange, LatencyDrain),
 }
 
-fn material_problem(material: Option<&str>, path: &std::path::Path, known: &[String]) -> String {
-    let what = match material {
-        Some(m) => format!("{m:?}: not a material of the prior model"),
-        None => "(not set): required, the prior model has several materials".to_owned(),
-    };
-    format!("{what} {} (it knows: {})", path.display(), known.join(", "))
-}
-
-/// A loaded, checked prior: the predictor, its material and the model text (for the recording).
-#[derive(Debug)]
-pub struct LoadedPrior {
-    /// What the classifier thread runs.
-    pub live: classify::LivePrior,
-    /// The material name as the model spells it.
-    pub material: String,
-    /// The model file's text.
-    pub json: String,
-}
-
-/// Loads `[prior]`: reads and validates the model, resolves the material, builds the predictor.
-/// Every error names the file (and the material).
-pub fn load_prior(
-    path: &std::path::Path,
-    material: Option<&str>,
-) -> Result<LoadedPrior, DaemonError> {
-    let err = |message: String| DaemonError::Prior {
-        path: path.to_path_buf(),
-        message,
-    };
-    let json = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
-    let model = PriorModel::from_json(&json).map_err(|e| err(e.to_string()))?;
-    let known = model.materials().to_vec();
-    let code = match material {
-        Some(m) => model.material_code(m),
-        None if known.len() == 1 => Some(0),
-        None => None,
+impl Rings {
+    fn new(capacity: usize, recording: bool) -> Rings {
+        Rings {
+            fri: rtrb::RingBuffer::new(capacity),
+            publish: rtrb::RingBuffer::new(capacity),
+            record: recording.then(|| rtrb::RingBuffer::new(capacity)),
+            latency: telemetry::latency_exchange(4),
+        }
     }
-    .ok_or_else(|| DaemonError::PriorMaterial {
-        material: material.map(str::to_owned),
-        path: path.to_path_buf(),
-        known: known.clone(),
-    })?;
-    let predictor = PriorPredictor::new(&model).map_err(|e| err(e.to_string()))?;
-    Ok(LoadedPrior {
-        live: classify::LivePrior {
-            predictor,
-            material_code: code,
-        },
-        material: known[usize::from(code)].clone(),
-        json,
-    })
+}
+
+fn spawn_err(name: &'static str) -> impl FnOnce(std::io::Error) -> DaemonError {
+    move |source| DaemonError::Spawn { name, source }
 }
 
 impl Daemon {
     /// Starts every thread; returns once the FRI socket and the publisher are bound.
+    ///
+    /// # Errors
+    /// [`DaemonError`] naming the config key and file: nothing is left running.
     pub fn start(cfg: Config) -> Result<DaemonHandle, DaemonError> {
         // 1. Everything that can fail, before any thread exists.
-        let (model, model_json) = match &cfg.classifier.model {
-            Some(path) => {
-                let text = std::fs::read_to_string(path).map_err(|e| DaemonError::Model {
-                    path: path.clone(),
-                    message: format!("cannot read: {e}"),
-                })?;
-                let model = Model::from_json(&text).map_err(|e| DaemonError::Model {
-                    path: path.clone(),
-                    message: e.to_string(),
-                })?;
-                (Some(model), Some(text))
-            }
-            None => (None, None),
-        };
-        let prior = match (&cfg.prior.model, &cfg.prior.material) {
-            (Some(path), material) => Some(load_prior(path, material.as_deref())?),
-            (None, Some(material)) => {
-                return Err(DaemonError::PriorMaterialWithoutModel {
-                    material: material.clone(),
-                });
-            }
-            (None, None) => None,
+        let model = cfg
+            .classifier
+            .model
+            .as_deref()
+            .map(load::model)
+            .transpose()?;
+        let prior = match &cfg.prior.model {
+            Some(path) => Some(load::prior(path, cfg.prior.material.as_deref())?),
+            None => None,
         };
         let phases: Vec<String> = model
             .as_ref()
-            .map(|m| m.phases().to_vec())
+            .map(|m| m.model.phases().to_vec())
             .unwrap_or_default();
-        let opts = SocketOptions {
-            reuse_address: true,
-            recv_buffer_size: (cfg.fri.recv_buffer_bytes > 0).then_some(cfg.fri.recv_buffer_bytes),
-            read_timeout: Some(cfg.fri.recv_timeout),
-            priority: Some(u32::from(cfg.fri.priority)),
-            tos: Some(u32::from(cfg.fri.dscp) << 2),
-            allow: cfg.fri.allow.clone(),
-        };
-        let socket =
-            FriSocket::bind(cfg.fri.listen, &opts).map_err(|source| DaemonError::FriBind {
-                addr: cfg.fri.listen,
-                source,
-            })?;
-        let fri_addr = socket.local_addr().map_err(|source| DaemonError::FriBind {
-            addr: cfg.fri.listen,
-            source,
-        })?;
-        let writer = match &cfg.record.path {
-            Some(path) => Some(record::create_writer(
-                path,
-                &cfg,
-                model_json.as_deref(),
-                prior
-                    .as_ref()
-                    .map(|p| (p.material.as_str(), p.json.as_str())),
-                &phases,
-            )?),
-            None => None,
-        };
+        let (socket, fri_addr) = load::fri_socket(&cfg.fri)?;
+        let recording = load::recording(&cfg, model.as_ref(), prior.as_ref(), &phases)?;
 
         // 2. Shared state and rings, all allocated here.
-        let telemetry = Arc::new(Telemetry::new(rt::reject_names(), model.is_some()));
-        telemetry.set_prior_loaded(prior.is_some());
+        let telemetry = Arc::new(Telemetry::new(
+            rt::reject_names(),
+            model.is_some(),
+            prior.is_some(),
+        ));
+        let mut rings = Rings::new(cfg.rt.ring_capacity, recording.is_some());
         let shutdown = Arc::new(AtomicBool::new(false));
-        let cap = cfg.rt.ring_capacity;
-        let (fri_tx, fri_rx) = rtrb::RingBuffer::new(cap);
-        let (pub_tx, pub_rx) = rtrb::RingBuffer::new(cap);
-        let (rec_tx, rec_rx) = match writer {
-            Some(_) => {
-                let (a, b) = rtrb::RingBuffer::new(cap);
-                (Some(a), Some(b))
-            }
-            None => (None, None),
-        };
-        let (latency, mut drain) = latency_exchange(4);
+        let stop_telemetry = Arc::new(AtomicBool::new(false));
 
-        // 3. Helper threads first.
-        let record = match (writer, rec_rx) {
-            (Some(w), Some(rx)) => {
-                let mut l = record::RecordLoop::new(
-                    rx,
-                    w,
-                    phases.clone(),
-                    cfg.record.flush_interval,
-                    Arc::clone(&telemetry),
-                );
-                if let Some(p) = &prior {
-                    l.set_prior_material(p.material.clone());
-                }
-                Some(spawn("contactd-record", move || l.run())?)
+        // 3. Helper threads first: they must not inherit the FRI thread's real-time setup.
+        let mut threads = Threads::default();
+        let record_outcome = match (recording, rings.record.take()) {
+            (Some((writer, _)), Some((rec_tx, rec_rx))) => {
+                let rx = spawn_recorder(
+                    &mut threads,
+                    &cfg,
+                    writer,
+                    rec_rx,
+                    &phases,
+                    prior.as_ref(),
+                    &telemetry,
+                )?;
+                Some((rx, rec_tx))
             }
             _ => None,
         };
-        let status = {
-            let t = Arc::clone(&telemetry);
-            Arc::new(move || t.snapshot()) as Arc<dyn Fn() -> Value + Send + Sync>
+        let (record_outcome, rec_tx) = match record_outcome {
+            Some((rx, tx)) => (Some(rx), Some(tx)),
+            None => (None, None),
         };
-        let publisher = Publisher::spawn(&cfg.publish, phases.clone(), pub_rx, status)
-            .map_err(|e| DaemonError::Publish(e.to_string()))?;
-        let publish_addr = Some(publisher.local_addr());
-        let publish_notify = publisher.notifier();
-        let publisher = Arc::new(Mutex::new(Some(publisher)));
-
-        let classifier = model.as_ref().map(OnlineClassifier::new);
-        let mut cl = classify::ClassifyLoop::new(
-            fri_rx,
-            Some(pub_tx),
-            rec_tx,
-            classifier,
+        let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
+        let publish_addr = publisher.local_addr();
+        let classify = spawn_classifier(
+            &mut threads,
+            classify::ClassifyLoop::new(
+                rings.fri.1,
+                Some(rings.publish.0),
+                rec_tx,
+                model
+                    .as_ref()
+                    .map(|m: &LoadedModel| OnlineClassifier::new(&m.model)),
+                Arc::clone(&telemetry),
+            ),
+            prior,
+            publisher.notifier(),
+        )?;
+        spawn_telemetry(
+            &mut threads,
             Arc::clone(&telemetry),
-        );
-        cl.prior = prior.map(|p| p.live);
-        // The recorder is not woken per sample: it polls every flush_interval / 10 and the
-        // ring holds seconds of samples, which saves a futex wake per cycle.
-        cl.publish_notify = Some(publish_notify);
-        let classify = spawn("contactd-classify", move || cl.run())?;
-
-        let stop_telemetry = Arc::new(AtomicBool::new(false));
-        let telemetry_thread = {
-            let t = Arc::clone(&telemetry);
-            let stop = Arc::clone(&stop_telemetry);
-            let publisher = Arc::clone(&publisher);
-            let interval = cfg.telemetry.status_interval;
-            spawn("contactd-telemetry", move || {
-                let mut last_status = crate::clock::mono_ns();
-                while !stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(Duration::from_millis(50));
-                    drain.drain_into(&t);
-                    if let Ok(p) = publisher.lock()
-                        && let Some(p) = p.as_ref()
-                    {
-                        t.set_publish(publish_figures(&p.stats()));
-                    }
-                    if let Some(iv) = interval {
-                        let now = crate::clock::mono_ns();
-                        if now.saturating_sub(last_status) >= iv.as_nanos() as u64 {
-                            t.log_status();
-                            last_status = now;
-                        }
-                    }
-                }
-                drain.drain_into(&t);
-            })?
-        };
+            publisher.stats_reader(),
+            rings.latency.1,
+            Arc::clone(&stop_telemetry),
+            cfg.telemetry.status_interval,
+        )?;
 
         // 4. The FRI thread last; it makes itself real-time.
-        let session = Session::new(SessionConfig {
-            watchdog_cycles: cfg.fri.watchdog_cycles,
-            cmd_flags: cfg.fri.cmd_flags,
-            ..SessionConfig::default()
-        });
-        let rt_loop = rt::RtLoop::new(
+        spawn_fri(
+            &mut threads,
+            &cfg,
             socket,
-            session,
-            fri_tx,
-            Arc::clone(&telemetry),
-            latency,
-            Some(classify.thread().clone()),
-            Arc::clone(&shutdown),
-            cfg.fri.truth_phase_slot,
-            cfg.fri.recv_timeout,
-        );
-        let rt_cfg = cfg.rt.clone();
-        let t = Arc::clone(&telemetry);
-        let rt = spawn("contactd-fri-rt", move || {
-            t.set_rt_applied(rtsetup::apply(&rt_cfg));
-            rt_loop.run();
-        })?;
+            rings.fri.0,
+            rings.latency.0,
+            &telemetry,
+            classify,
+            &shutdown,
+        )?;
 
         Ok(DaemonHandle {
             fri_addr,
@@ -406,21 +234,149 @@ impl Daemon {
             telemetry,
             shutdown,
             stop_telemetry,
-            rt: Some(rt),
-            classify: Some(classify),
-            record,
-            telemetry_thread: Some(telemetry_thread),
-            publisher,
+            threads,
+            record_outcome,
+            publisher: Some(publisher),
+            publisher_reported: false,
             phases,
         })
     }
 }
 
-fn publish_figures(stats: &PublishStats) -> PublishFigures {
-    PublishFigures {
-        subscribers: stats.subscribers,
-        stats: serde_json::to_value(stats).unwrap_or(Value::Null),
+/// The recorder thread: classifier ring → MCAP. Its outcome comes back over the channel.
+fn spawn_recorder(
+    threads: &mut Threads,
+    cfg: &Config,
+    writer: SessionWriter,
+    rx: rtrb::Consumer<ClassifiedSample>,
+    phases: &[String],
+    prior: Option<&LoadedPrior>,
+    telemetry: &Arc<Telemetry>,
+) -> Result<mpsc::Receiver<RecordOutcome>, DaemonError> {
+    let mut l = record::RecordLoop::new(
+        rx,
+        writer,
+        phases.to_vec(),
+        cfg.record.flush_interval,
+        Arc::clone(telemetry),
+    );
+    if let Some(p) = prior {
+        l.set_prior_material(p.material.clone());
     }
+    let (tx, outcome) = mpsc::sync_channel(1);
+    let name = "contactd-record";
+    let h = spawn_named(name, move || -> Ended {
+        // The receiver is gone only if the handle was dropped: nobody is left to tell.
+        let _ = tx.send(l.run());
+        Ok(())
+    })
+    .map_err(spawn_err(name))?;
+    threads.watch(name, false, h);
+    Ok(outcome)
+}
+
+/// The publisher (its own tokio thread, started by [`Publisher::spawn`]).
+fn spawn_publisher(
+    cfg: &Config,
+    phases: &[String],
+    rx: rtrb::Consumer<ClassifiedSample>,
+    telemetry: &Arc<Telemetry>,
+) -> Result<PublisherHandle, DaemonError> {
+    let t = Arc::clone(telemetry);
+    let status: publish::StatusFn = Arc::new(move || t.snapshot());
+    Ok(Publisher::spawn(&cfg.publish, phases.to_vec(), rx, status)?)
+}
+
+/// The classifier thread; returns its handle so the FRI thread can unpark it.
+fn spawn_classifier(
+    threads: &mut Threads,
+    mut cl: classify::ClassifyLoop,
+    prior: Option<LoadedPrior>,
+    notify: publish::PublishNotifier,
+) -> Result<std::thread::Thread, DaemonError> {
+    cl.prior = prior.map(|p| p.live);
+    // The recorder is not woken per sample: it polls every flush_interval / 10 and the ring
+    // holds seconds of samples, which saves a futex wake per cycle.
+    cl.publish_notify = Some(notify);
+    let name = "contactd-classify";
+    let h = spawn_named(name, move || cl.run()).map_err(spawn_err(name))?;
+    let thread = h.thread().clone();
+    threads.watch(name, true, h);
+    Ok(thread)
+}
+
+/// The telemetry thread: merges latency histograms, copies the publisher's figures, logs the
+/// status line.
+fn spawn_telemetry(
+    threads: &mut Threads,
+    t: Arc<Telemetry>,
+    publisher: publish::StatsReader,
+    mut drain: LatencyDrain,
+    stop: Arc<AtomicBool>,
+    status_interval: Option<Duration>,
+) -> Result<(), DaemonError> {
+    let name = "contactd-telemetry";
+    let h = spawn_named(name, move || -> Ended {
+        let mut last_status = clock::mono_ns();
+        while !stop.load(Ordering::Relaxed) {
+            std::thread::park_timeout(Duration::from_millis(50));
+            drain.drain_into(&t);
+            t.set_publish(publisher.stats());
+            if let Some(iv) = status_interval {
+                let now = clock::mono_ns();
+                if now.saturating_sub(last_status) >= iv.as_nanos() as u64 {
+                    t.log_status();
+                    last_status = now;
+                }
+            }
+        }
+        drain.drain_into(&t);
+        Ok(())
+    })
+    .map_err(spawn_err(name))?;
+    threads.watch(name, false, h);
+    Ok(())
+}
+
+/// The FRI thread, last: it applies `[rt]` to itself, then runs the loop.
+#[allow(clippy::too_many_arguments)]
+fn spawn_fri(
+    threads: &mut Threads,
+    cfg: &Config,
+    socket: FriSocket,
+    tx: rtrb::Producer<WrenchSample>,
+    latency: LatencyExchange,
+    telemetry: &Telemetry,
+    classify: std::thread::Thread,
+    shutdown: &Arc<AtomicBool>,
+) -> Result<(), DaemonError> {
+    let counters = Arc::clone(&telemetry.fri);
+    let rt_loop = rt::RtLoop::new(rt::RtParts {
+        socket,
+        session: Session::new(SessionConfig {
+            watchdog_cycles: cfg.fri.watchdog_cycles,
+            cmd_flags: cfg.fri.cmd_flags,
+            ..SessionConfig::default()
+        }),
+        tx,
+        counters: Arc::clone(&counters),
+        latency,
+        wake: Some(classify),
+        shutdown: Arc::clone(shutdown),
+        truth_slot: cfg.fri.truth_phase_slot,
+        max_wait: cfg.fri.recv_timeout,
+        clock: SystemClock,
+    });
+    let rt_cfg = cfg.rt.clone();
+    let name = "contactd-fri-rt";
+    let h = spawn_named(name, move || -> Ended {
+        counters.set_rt_applied(rtsetup::apply(&rt_cfg));
+        rt_loop.run();
+        Ok(())
+    })
+    .map_err(spawn_err(name))?;
+    threads.watch(name, true, h);
+    Ok(())
 }
 
 impl DaemonHandle {
@@ -430,7 +386,7 @@ impl DaemonHandle {
     }
 
     /// The publisher's control address.
-    pub fn publish_addr(&self) -> Option<SocketAddr> {
+    pub fn publish_addr(&self) -> SocketAddr {
         self.publish_addr
     }
 
@@ -450,58 +406,71 @@ impl DaemonHandle {
         Arc::clone(&self.shutdown)
     }
 
-    /// True if a daemon thread has ended on its own (it panicked).
+    /// Notices threads that ended on their own since the last call: each is logged, counted
+    /// (`threads_failed`) and returned once. Call it periodically (`contactd run` does).
+    pub fn poll_failures(&mut self) -> Vec<&'static str> {
+        if self.shutdown.load(Ordering::Relaxed) {
+            return Vec::new();
+        }
+        let failures = &self.telemetry.pipe.threads_failed;
+        let mut out = self.threads.poll(failures);
+        if !self.publisher_reported
+            && self
+                .publisher
+                .as_ref()
+                .is_some_and(PublisherHandle::is_finished)
+        {
+            self.publisher_reported = true;
+            failures.fetch_add(1, Ordering::Relaxed);
+            tracing::error!(
+                thread = "contactd-publish",
+                "daemon thread stopped; FRI answers go on, the exit status will say so"
+            );
+            out.push("contactd-publish");
+        }
+        out
+    }
+
+    /// True if an essential thread (FRI or classifier) has ended on its own: the daemon
+    /// cannot go on. A failed recorder, publisher or telemetry thread does not count here.
     pub fn is_failed(&self) -> bool {
-        let dead = |h: &Option<JoinHandle<_>>| h.as_ref().is_some_and(|h| h.is_finished());
-        !self.shutdown.load(Ordering::Relaxed) && (dead(&self.rt) || dead(&self.classify))
+        !self.shutdown.load(Ordering::Relaxed) && self.threads.essential_failed()
     }
 
     /// Stops every thread in pipeline order and returns the summary.
     pub fn shutdown(mut self) -> Summary {
-        let mut failure = None;
-        let mut note = |name: &str, r: std::thread::Result<()>| {
-            if r.is_err() && failure.is_none() {
-                failure = Some(format!("thread {name} panicked"));
-            }
-        };
+        // Note what died before we ask everything to stop (it would look like a clean end).
+        let _ = self.poll_failures();
         self.shutdown.store(true, Ordering::Relaxed);
-        if let Some(h) = self.rt.take() {
-            note("contactd-fri-rt", h.join());
-        }
+        let mut failures = Vec::new();
+        failures.extend(self.threads.join("contactd-fri-rt"));
         // The FRI producer is gone: the classifier drains and ends, which ends the recorder.
-        if let Some(h) = self.classify.take() {
-            note("contactd-classify", h.join());
-        }
-        let outcome = self.record.take().map(|h| h.join());
-        let publish = self
-            .publisher
-            .lock()
-            .ok()
-            .and_then(|mut p| p.take())
-            .map(PublisherHandle::shutdown);
+        failures.extend(self.threads.join("contactd-classify"));
+        let record_failure = self.threads.join("contactd-record");
+        let outcome = self.record_outcome.take().and_then(|rx| rx.try_recv().ok());
+        failures.extend(record_failure.clone());
+        let publish = self.publisher.take().map(|p| {
+            let (stats, failure) = p.finish();
+            failures.extend(failure);
+            stats
+        });
         self.stop_telemetry.store(true, Ordering::Relaxed);
-        if let Some(h) = self.telemetry_thread.take() {
-            note("contactd-telemetry", h.join());
-        }
+        failures.extend(self.threads.join_all());
         if let Some(p) = &publish {
-            self.telemetry.set_publish(publish_figures(p));
+            self.telemetry.set_publish(p.clone());
         }
-        let (recording, recorded, record_error) = match outcome {
-            Some(Ok(o)) => (o.path, o.samples, o.first_error),
-            Some(Err(_)) => {
-                failure.get_or_insert_with(|| "thread contactd-record panicked".to_owned());
-                (None, 0, Some("recorder thread panicked".to_owned()))
-            }
-            None => (None, 0, None),
+        let (recording, recorded, record_error) = match (outcome, record_failure) {
+            (Some(o), _) => (o.path, o.samples, o.first_error),
+            (None, Some(f)) => (None, 0, Some(f)),
+            (None, None) => (None, 0, None),
         };
         Summary {
             snapshot: self.telemetry.snapshot(),
-            reply_latency: self.telemetry.reply_latency(),
             publish,
             recording,
             recorded,
             record_error,
-            failure,
+            failures,
         }
     }
 }

@@ -82,11 +82,15 @@ pub fn create_writer(
         meta.insert("prior_material".to_owned(), material.to_owned());
     }
     w.metadata("contactd_session", &meta).map_err(|e| err(&e))?;
-    if cfg.record.attach_config
-        && let Some(text) = &cfg.source_text
-    {
-        w.attach("contactd.toml", "application/toml", text.as_bytes())
-            .map_err(|e| err(&e))?;
+    if cfg.record.attach_config {
+        // The effective configuration (file, defaults and command-line overrides, validated),
+        // every key explicit: what this session really ran with.
+        w.attach(
+            "contactd.toml",
+            "application/toml",
+            cfg.to_toml().as_bytes(),
+        )
+        .map_err(|e| err(&e))?;
     }
     if cfg.record.attach_model
         && let Some(json) = model_json

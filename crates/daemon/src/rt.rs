@@ -16,6 +16,12 @@
 //!   state (`CONTROLLER_RESTARTED`), the daemon keeps running. A CMD→MON fallback flags the
 //!   sample (`FALLBACK_TO_MON`) and counts.
 //! - The thread sleeps in the kernel (blocking receive with a timeout), never spins.
+//! - What it counts that the session does not (datagrams, rejections, replies, ring drops) it
+//!   counts in [`FriCounters`]; the sequence counters are the session's own
+//!   (`Session::counters()`), copied into the same atomics after each step. The loop holds
+//!   that one `Arc` of atomics and no other shared state: no lock is reachable from it.
+//! - Time comes from the [`Clock`] it is given ([`crate::clock::SystemClock`] in the daemon), so
+//!   tests drive the watchdog and the latency hand-over with a `ManualClock`.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -26,9 +32,9 @@ use contactd_fri::session::{Accepted, Event, Session};
 use contactd_fri::socket::FriSocket;
 use contactd_fri::wire::{CMD_LEN, FriQuality, FriState, MsrRepr, RejectReason};
 
-use crate::clock;
+use crate::clock::Clock;
 use crate::sample::{WrenchSample, flags};
-use crate::telemetry::{LatencyExchange, REJECT_SLOTS, Telemetry};
+use crate::telemetry::{FriCounters, LatencyExchange, REJECT_SLOTS};
 
 /// Receive buffer size: larger than a measurement so oversized datagrams are seen as such.
 pub const RECV_BUF: usize = contactd_fri::socket::RECV_BUF_LEN;
@@ -46,7 +52,7 @@ pub const fn reject_index(r: RejectReason) -> usize {
     }
 }
 
-/// Names of the counter slots, for [`Telemetry::new`].
+/// Names of the counter slots, for `Telemetry::new`.
 pub fn reject_names() -> [&'static str; REJECT_SLOTS] {
     let mut names = [""; REJECT_SLOTS];
     for r in RejectReason::ALL {
@@ -55,29 +61,44 @@ pub fn reject_names() -> [&'static str; REJECT_SLOTS] {
     names
 }
 
-/// What one [`RtLoop::step`] did.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Step {
-    /// The receive timed out (the watchdog may have fired).
-    Idle,
-    /// A datagram was handled (answered or not).
-    Datagram,
-    /// A receive error other than a timeout.
-    Error,
+/// Everything [`RtLoop::new`] needs; build it on any thread, run the loop on the FRI thread.
+#[derive(Debug)]
+pub struct RtParts<C: Clock> {
+    /// The bound FRI socket.
+    pub socket: FriSocket,
+    /// The sans-IO session.
+    pub session: Session,
+    /// Samples to the classifier thread.
+    pub tx: rtrb::Producer<WrenchSample>,
+    /// The counters this thread writes (and nothing else of the telemetry).
+    pub counters: Arc<FriCounters>,
+    /// The reply-latency histogram hand-over.
+    pub latency: LatencyExchange,
+    /// Unparked after every push (the classifier thread).
+    pub wake: Option<std::thread::Thread>,
+    /// Set to stop the loop.
+    pub shutdown: Arc<AtomicBool>,
+    /// KRL numbering (1..=16: `$FRI_TO_INT[n]`) of the ground-truth phase slot.
+    pub truth_slot: u8,
+    /// Longest blocking receive (bounds shutdown latency).
+    pub max_wait: Duration,
+    /// Where time comes from.
+    pub clock: C,
 }
 
-/// Everything the loop owns; build it on any thread, run it on the FRI thread.
+/// The FRI loop's state: only what the loop uses.
 #[derive(Debug)]
-pub struct RtLoop {
+pub struct RtLoop<C: Clock> {
     socket: FriSocket,
     session: Session,
     tx: rtrb::Producer<WrenchSample>,
-    telemetry: Arc<Telemetry>,
+    counters: Arc<FriCounters>,
     latency: LatencyExchange,
     wake: Option<std::thread::Thread>,
     shutdown: Arc<AtomicBool>,
     truth_slot: usize,
     max_wait: Duration,
+    clock: C,
     current_wait: Duration,
     rx_buf: [u8; RECV_BUF],
     tx_buf: [u8; CMD_LEN],
@@ -87,44 +108,29 @@ pub struct RtLoop {
     foreign_seen: u64,
 }
 
-impl RtLoop {
-    /// `truth_slot` is KRL numbering (1..=16: `$FRI_TO_INT[n]`); `max_wait` is the longest
-    /// blocking receive (bounds shutdown latency). `wake` is unparked after every push.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        socket: FriSocket,
-        session: Session,
-        tx: rtrb::Producer<WrenchSample>,
-        telemetry: Arc<Telemetry>,
-        latency: LatencyExchange,
-        wake: Option<std::thread::Thread>,
-        shutdown: Arc<AtomicBool>,
-        truth_slot: u8,
-        max_wait: Duration,
-    ) -> RtLoop {
+impl<C: Clock> RtLoop<C> {
+    /// Takes the parts; allocates nothing after this.
+    pub fn new(p: RtParts<C>) -> RtLoop<C> {
+        let last_hand_over_ns = p.clock.mono_ns();
         RtLoop {
-            socket,
-            session,
-            tx,
-            telemetry,
-            latency,
-            wake,
-            shutdown,
-            truth_slot: usize::from(truth_slot.clamp(1, 16)) - 1,
-            max_wait,
+            socket: p.socket,
+            session: p.session,
+            tx: p.tx,
+            counters: p.counters,
+            latency: p.latency,
+            wake: p.wake,
+            shutdown: p.shutdown,
+            truth_slot: usize::from(p.truth_slot.clamp(1, 16)) - 1,
+            max_wait: p.max_wait,
+            clock: p.clock,
             current_wait: Duration::ZERO,
             rx_buf: [0; RECV_BUF],
             tx_buf: [0; CMD_LEN],
             last_sample: None,
             overflowed: false,
-            last_hand_over_ns: clock::mono_ns(),
+            last_hand_over_ns,
             foreign_seen: 0,
         }
-    }
-
-    /// The bound FRI address.
-    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
-        self.socket.local_addr()
     }
 
     /// Runs until the shutdown flag is set.
@@ -137,21 +143,17 @@ impl RtLoop {
     }
 
     /// One receive (or timeout) and everything that follows from it.
-    pub fn step(&mut self) -> Step {
+    pub fn step(&mut self) {
         self.arm_timeout();
-        let step = match self.socket.recv(&mut self.rx_buf) {
-            Ok(Some((len, from))) => {
-                self.on_datagram(len, from);
-                Step::Datagram
-            }
-            Ok(None) => Step::Idle,
+        match self.socket.recv(&mut self.rx_buf) {
+            Ok(Some((len, from))) => self.on_datagram(len, from),
+            Ok(None) => {}
             Err(_) => {
-                self.telemetry.fri.recv_errors.fetch_add(1, Relaxed);
-                Step::Error
+                self.counters.recv_errors.fetch_add(1, Relaxed);
             }
-        };
+        }
         self.sync_foreign();
-        let now = clock::mono();
+        let now = self.clock.mono();
         if let Some(deadline) = self.session.poll_timeout()
             && now >= deadline
         {
@@ -161,21 +163,21 @@ impl RtLoop {
                 self.push_lost_marker();
             }
         }
-        let now_ns = clock::mono_ns();
+        self.counters.copy_session(self.session.counters());
+        let now_ns = self.clock.mono_ns();
         if now_ns.saturating_sub(self.last_hand_over_ns) >= HAND_OVER_EVERY.as_nanos() as u64 {
             // No spare available means the telemetry thread is behind: keep filling the
             // current histogram and try again next period (nothing is lost).
             let _ = self.latency.hand_over();
             self.last_hand_over_ns = now_ns;
         }
-        step
     }
 
     /// Sets the receive timeout to the watchdog deadline when a controller is active (so
     /// silence is noticed on time) and to `max_wait` otherwise. Changes it only when it moves
     /// by more than a quarter, which in steady state is never.
     fn arm_timeout(&mut self) {
-        let now = clock::mono();
+        let now = self.clock.mono();
         let want = match self.session.poll_timeout() {
             Some(deadline) => deadline
                 .saturating_sub(now)
@@ -195,16 +197,16 @@ impl RtLoop {
         let n = self.socket.foreign_dropped();
         if n != self.foreign_seen {
             let d = n.saturating_sub(self.foreign_seen);
-            self.telemetry.fri.foreign.fetch_add(d, Relaxed);
-            self.telemetry.fri.datagrams.fetch_add(d, Relaxed);
+            self.counters.foreign.fetch_add(d, Relaxed);
+            self.counters.datagrams.fetch_add(d, Relaxed);
             self.foreign_seen = n;
         }
     }
 
     fn on_datagram(&mut self, len: usize, from: SocketAddr) {
-        let recv_mono_ns = clock::mono_ns();
-        let recv_realtime_ns = clock::realtime_ns();
-        let c = &self.telemetry.fri;
+        let recv_mono_ns = self.clock.mono_ns();
+        let recv_realtime_ns = self.clock.realtime_ns();
+        let c = &self.counters;
         c.datagrams.fetch_add(1, Relaxed);
         let msr = match MsrRepr::parse(&self.rx_buf[..len.min(RECV_BUF)]) {
             Ok(m) => m,
@@ -221,7 +223,7 @@ impl RtLoop {
         if let Some(n) = self.session.poll_transmit(now, &mut self.tx_buf) {
             match self.socket.send_to(&self.tx_buf[..n], from) {
                 Ok(_) => {
-                    reply_mono_ns = clock::mono_ns();
+                    reply_mono_ns = self.clock.mono_ns();
                     c.replied.fetch_add(1, Relaxed);
                     self.latency
                         .record(reply_mono_ns.saturating_sub(recv_mono_ns));
@@ -231,32 +233,14 @@ impl RtLoop {
                 }
             }
         }
-        match outcome {
-            Accepted::Duplicate => {
-                c.duplicates.fetch_add(1, Relaxed);
-            }
-            Accepted::Reordered { .. } => {
-                c.reordered.fetch_add(1, Relaxed);
-            }
-            Accepted::First | Accepted::Next => {
-                c.seq_next.fetch_add(1, Relaxed);
-            }
-            Accepted::Gap { missing } => {
-                c.gaps.fetch_add(1, Relaxed);
-                c.missing.fetch_add(u64::from(missing), Relaxed);
-            }
-            Accepted::Restart { .. } => {
-                c.restarts.fetch_add(1, Relaxed);
-            }
-        }
         let mut fl = self.drain_events();
         if !outcome.is_fresh() {
             return;
         }
-        let c = &self.telemetry.fri;
-        c.accepted.fetch_add(1, Relaxed);
-        c.state.store(state_wire(msr.state), Relaxed);
-        c.quality.store(quality_wire(msr.quality), Relaxed);
+        let c = &self.counters;
+        // Wire codes fit a byte (FRI states 0..=2, qualities 0..=3).
+        c.state.store(msr.state.to_wire() as u8, Relaxed);
+        c.quality.store(msr.quality.to_wire() as u8, Relaxed);
         if matches!(outcome, Accepted::Restart { .. }) {
             fl |= flags::CONTROLLER_RESTARTED;
         }
@@ -283,7 +267,7 @@ impl RtLoop {
     fn push(&mut self, sample: WrenchSample) {
         self.overflowed = self.tx.push(sample).is_err();
         if self.overflowed {
-            self.telemetry.fri.ring_drops.fetch_add(1, Relaxed);
+            self.counters.ring_drops.fetch_add(1, Relaxed);
         }
         if let Some(t) = &self.wake {
             // A futex wake only if the classifier is parked; no allocation, no lock.
@@ -292,8 +276,8 @@ impl RtLoop {
     }
 
     fn push_lost_marker(&mut self) {
-        let now_rt = clock::realtime_ns();
-        let now_mono = clock::mono_ns();
+        let now_rt = self.clock.realtime_ns();
+        let now_mono = self.clock.mono_ns();
         let base = self.last_sample.unwrap_or(WrenchSample {
             fri_seq: 0,
             fri_timestamp: 0.0,
@@ -323,18 +307,17 @@ impl RtLoop {
         self.push(marker);
     }
 
-    /// Drains the session's events into counters and returns the flags they imply.
+    /// Drains the session's events into the connected flag and returns the flags they imply
+    /// (the session counts them itself).
     fn drain_events(&mut self) -> u32 {
-        let c = &self.telemetry.fri;
+        let c = &self.counters;
         let mut fl = 0;
         while let Some(ev) = self.session.poll_event() {
             match ev {
                 Event::FallbackToMon { .. } => {
-                    c.fallbacks_to_mon.fetch_add(1, Relaxed);
                     fl |= flags::FALLBACK_TO_MON;
                 }
                 Event::ControllerLost { .. } => {
-                    c.controller_lost.fetch_add(1, Relaxed);
                     c.connected.store(false, Relaxed);
                     fl |= flags::CONTROLLER_LOST;
                 }
@@ -354,26 +337,77 @@ impl RtLoop {
         }
         fl
     }
-
-    /// The session (for tests).
-    pub fn session(&self) -> &Session {
-        &self.session
-    }
 }
 
-fn state_wire(s: FriState) -> u8 {
-    match s {
-        FriState::Off => 0,
-        FriState::Mon => 1,
-        FriState::Cmd => 2,
-    }
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use crate::telemetry::latency_exchange;
+    use contactd_fri::session::SessionConfig;
+    use contactd_fri::socket::SocketOptions;
+    use contactd_fri::wire::MSR_LEN;
 
-fn quality_wire(q: FriQuality) -> u8 {
-    match q {
-        FriQuality::Unacceptable => 0,
-        FriQuality::Bad => 1,
-        FriQuality::Ok => 2,
-        FriQuality::Perfect => 3,
+    /// The watchdog follows the injected clock, not the wall: however long the host stalls
+    /// this test, the controller is lost exactly when the test moves time past the deadline.
+    #[test]
+    fn watchdog_follows_the_injected_clock() {
+        let socket = FriSocket::bind(
+            "127.0.0.1:0".parse().unwrap(),
+            &SocketOptions {
+                read_timeout: Some(Duration::from_millis(2)),
+                ..SocketOptions::default()
+            },
+        )
+        .unwrap();
+        let addr = socket.local_addr().unwrap();
+        let clock = ManualClock::at(1_000_000_000);
+        let counters = Arc::new(FriCounters::new());
+        let (tx, mut rx) = rtrb::RingBuffer::new(16);
+        let (latency, _drain) = latency_exchange(1);
+        let mut rt = RtLoop::new(RtParts {
+            socket,
+            session: Session::new(SessionConfig::default()),
+            tx,
+            counters: Arc::clone(&counters),
+            latency,
+            wake: None,
+            shutdown: Arc::new(AtomicBool::new(false)),
+            truth_slot: 8,
+            max_wait: Duration::from_millis(2),
+            clock: clock.clone(),
+        });
+        let krc = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let m = MsrRepr {
+            send_seq: 1,
+            desired_msr_sample_time: 0.01,
+            desired_cmd_sample_time: 0.01,
+            ..MsrRepr::default()
+        };
+        let mut buf = [0u8; MSR_LEN];
+        m.emit(&mut buf);
+        krc.send_to(&buf, addr).unwrap();
+        while counters.session.accepted.load(Relaxed) == 0 {
+            rt.step();
+        }
+        let first = rx.pop().unwrap();
+        assert_eq!(
+            first.recv_mono_ns, 1_000_000_000,
+            "the sample is stamped by the clock"
+        );
+        // Real time passes (each step waits up to 2 ms in the kernel), the clock does not.
+        for _ in 0..20 {
+            rt.step();
+        }
+        assert_eq!(counters.session.lost.load(Relaxed), 0);
+        assert!(rx.pop().is_err());
+        // Three 10 ms periods of silence on the clock: the watchdog fires on the next step.
+        clock.advance(Duration::from_millis(31));
+        rt.step();
+        assert_eq!(counters.session.lost.load(Relaxed), 1);
+        let marker = rx.pop().unwrap();
+        assert!(marker.flags & flags::CONTROLLER_LOST != 0);
+        assert_eq!(marker.fri_seq, 1);
+        assert!(!counters.connected.load(Relaxed));
     }
 }

@@ -4,12 +4,13 @@
 //! lacks the privilege (`CAP_IPC_LOCK`, `CAP_SYS_NICE`, an `rtprio`/`memlock` limit) — it logs a
 //! `tracing::warn!` that says what failed, why, and how to grant it, and the daemon runs on
 //! without that guarantee. Call them on the FRI thread itself, after every helper thread has
-//! been spawned: Linux threads inherit policy and affinity from their creator (ecosystem §3).
+//! been spawned: Linux threads inherit policy and affinity from their creator (`sched(7)`, `pthread_create(3)`), so a
+//! helper spawned afterwards would inherit SCHED_FIFO and the pinning too.
 
 use crate::config::RtConfig;
 
 /// What [`apply`] managed to set, for the status query and the summary.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct RtApplied {
     /// `mlockall` succeeded.
     pub memory_locked: bool,

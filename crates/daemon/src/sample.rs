@@ -9,24 +9,9 @@ use contactd_classifier::Output;
 use contactd_fri::wire::{FriQuality, FriState};
 use contactd_prior::PriorOutput;
 
-/// Per-sample flag bits (shared by [`WrenchSample::flags`] and [`ClassifiedSample::flags`]).
-pub mod flags {
-    /// This sample stands in for measurements lost in transit (the controller's counter jumped);
-    /// the classifier's filter was advanced over the gap by prediction only.
-    pub const GAP_FILLED: u32 = 1;
-    /// No measurement for `watchdog_cycles` periods: a marker, not a measurement.
-    pub const CONTROLLER_LOST: u32 = 2;
-    /// No model loaded: `output.valid` is false.
-    pub const NO_MODEL: u32 = 4;
-    /// The wrench was not finite; the classifier did not use it.
-    pub const INVALID_WRENCH: u32 = 8;
-    /// The first measurement of a new controller session (counters restarted).
-    pub const CONTROLLER_RESTARTED: u32 = 16;
-    /// The controller fell back from CMD to MON with this measurement.
-    pub const FALLBACK_TO_MON: u32 = 32;
-    /// At least one earlier sample was dropped because a ring was full.
-    pub const RING_OVERFLOW: u32 = 64;
-}
+/// Per-sample flag bits (of [`WrenchSample::flags`] and [`ClassifiedSample::flags`]): the
+/// subscriber protocol's own, so the daemon and its subscribers share one definition.
+pub use contactd_subscriber::protocol::flags;
 
 /// What the real-time thread pushes after replying to one measurement (or a lost-controller marker).
 #[derive(Clone, Copy, Debug)]

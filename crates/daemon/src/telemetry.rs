@@ -1,21 +1,30 @@
 //! Telemetry: the daemon's counters, latency histograms, status line and status query.
 //!
 //! Contract:
-//! - Counters are plain `AtomicU64`s in one preallocated [`Telemetry`] shared by `Arc`. Each
-//!   counter has exactly one writing thread (the FRI thread writes [`FriCounters`], the
-//!   classifier and recorder write [`PipelineCounters`]), so `Relaxed` increments are exact;
-//!   readers may see counters from slightly different instants, never torn or lost counts.
+//! - Counters are plain atomics. Each has exactly one writing thread: the FRI thread writes
+//!   [`FriCounters`] (its own `Arc`, all atomics: no lock is reachable from the FRI loop), the
+//!   classifier and recorder write [`PipelineCounters`]; so `Relaxed` updates are exact and
+//!   readers may see counters from slightly different instants, never torn or lost counts. The
+//!   sequence counters are the FRI session's own (`Session::counters()`), copied after each
+//!   step, not counted a second time.
+//! - [`Telemetry::snapshot`] is the one typed view of every counter ([`Snapshot`]): the status
+//!   query serialises it, the demo, the summary and the tests read its fields.
 //! - The FRI thread never touches a histogram another thread reads: it records reply latency
 //!   into its own fixed-bounds `hdrhistogram` and hands full ones over through a ring
 //!   ([`LatencyExchange`]), getting an emptied one back — no allocation, no lock on its side.
 //! - [`Telemetry::snapshot`] (the publisher's status query) and the status line run on non-RT
 //!   threads and may allocate.
 
-use std::sync::Mutex;
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
 
+use contactd_fri::session::SessionCounters;
+use contactd_fri::wire::{FriQuality, FriState};
 use hdrhistogram::Histogram;
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
+
+use crate::rtsetup::RtApplied;
 
 /// Lowest and highest trackable latency (ns) and significant figures: fixed bounds so
 /// recording never resizes (allocates).
@@ -33,16 +42,15 @@ pub fn new_histogram() -> Histogram<u64> {
         .expect("constant histogram bounds are valid")
 }
 
-/// Number of rejection-reason slots (indices come from [`crate::rt::reject_index`]).
+/// Number of rejection-reason slots (indices come from `rt::reject_index`).
 pub const REJECT_SLOTS: usize = 16;
 
-/// Counters written by the FRI thread only.
+/// Counters written by the FRI thread only (atomics only: the FRI loop holds an `Arc` of this
+/// and nothing else of the telemetry).
 #[derive(Debug, Default)]
 pub struct FriCounters {
     /// Datagrams received (any source, any content).
     pub datagrams: AtomicU64,
-    /// Measurements that parsed and were handed to the session.
-    pub accepted: AtomicU64,
     /// Replies sent.
     pub replied: AtomicU64,
     /// Replies the kernel refused (send error).
@@ -55,8 +63,28 @@ pub struct FriCounters {
     pub foreign: AtomicU64,
     /// Receive errors other than timeouts.
     pub recv_errors: AtomicU64,
-    /// Measurements that continued the sequence by exactly one.
-    pub seq_next: AtomicU64,
+    /// Samples dropped because the FRI → classifier ring was full.
+    pub ring_drops: AtomicU64,
+    /// Last FRI state seen (wire value 0..=2; 255 = none yet).
+    pub state: AtomicU8,
+    /// Last FRI quality seen (wire value 0..=3; 255 = none yet).
+    pub quality: AtomicU8,
+    /// True while a controller is sending (between first measurement and watchdog expiry).
+    pub connected: AtomicBool,
+    /// The session's own counters, copied after every step ([`FriCounters::copy_session`]).
+    pub session: SessionCopy,
+    rt_memory_locked: AtomicBool,
+    /// SCHED_FIFO priority in force (0 = none).
+    rt_fifo_priority: AtomicU8,
+    /// Pinned core + 1 (0 = not pinned).
+    rt_cpu: AtomicU64,
+}
+
+/// An atomic copy of `contactd_fri::session::SessionCounters`.
+#[derive(Debug, Default)]
+pub struct SessionCopy {
+    /// Fresh measurements (first / next / gap / restart).
+    pub accepted: AtomicU64,
     /// Sequence gaps (events).
     pub gaps: AtomicU64,
     /// Measurements missing inside gaps (sum of gap sizes).
@@ -68,17 +96,53 @@ pub struct FriCounters {
     /// New controller sessions taken up after the first one.
     pub restarts: AtomicU64,
     /// CMD → MON fallbacks.
-    pub fallbacks_to_mon: AtomicU64,
+    pub fallbacks: AtomicU64,
     /// Watchdog expiries (controller lost).
-    pub controller_lost: AtomicU64,
-    /// Samples dropped because the FRI → classifier ring was full.
-    pub ring_drops: AtomicU64,
-    /// Last FRI state seen (wire value 0..=2; 255 = none yet).
-    pub state: AtomicU8,
-    /// Last FRI quality seen (wire value 0..=3; 255 = none yet).
-    pub quality: AtomicU8,
-    /// True while a controller is sending (between first measurement and watchdog expiry).
-    pub connected: AtomicBool,
+    pub lost: AtomicU64,
+}
+
+impl FriCounters {
+    /// New, all zero, state and quality "none yet".
+    pub fn new() -> FriCounters {
+        let c = FriCounters::default();
+        c.state.store(255, Relaxed);
+        c.quality.store(255, Relaxed);
+        c
+    }
+
+    /// Copies the session's counters (FRI thread; a handful of relaxed stores).
+    #[inline]
+    pub fn copy_session(&self, s: &SessionCounters) {
+        let c = &self.session;
+        c.accepted.store(s.accepted, Relaxed);
+        c.gaps.store(s.gaps, Relaxed);
+        c.missing.store(s.missing, Relaxed);
+        c.duplicates.store(s.duplicates, Relaxed);
+        c.reordered.store(s.reordered, Relaxed);
+        c.restarts.store(s.restarts, Relaxed);
+        c.fallbacks.store(s.fallbacks, Relaxed);
+        c.lost.store(s.lost, Relaxed);
+    }
+
+    /// Stores what the RT setup achieved (FRI thread, before its loop).
+    pub fn set_rt_applied(&self, a: RtApplied) {
+        self.rt_memory_locked.store(a.memory_locked, Relaxed);
+        self.rt_fifo_priority
+            .store(a.fifo_priority.unwrap_or(0), Relaxed);
+        self.rt_cpu
+            .store(a.cpu.map_or(0, |c| c as u64 + 1), Relaxed);
+    }
+
+    /// What the RT setup achieved.
+    pub fn rt_applied(&self) -> RtApplied {
+        let prio = self.rt_fifo_priority.load(Relaxed);
+        let cpu = self.rt_cpu.load(Relaxed);
+        RtApplied {
+            memory_locked: self.rt_memory_locked.load(Relaxed),
+            fifo_priority: (prio > 0).then_some(prio),
+            cpu: (cpu > 0).then(|| (cpu - 1) as usize),
+        }
+    }
 }
 
 /// Counters written by the classifier and recorder threads.
@@ -106,19 +170,12 @@ pub struct PipelineCounters {
     pub truth_scored: AtomicU64,
     /// Samples with a valid behaviour-prior output (in contact, usable wrench).
     pub prior_valid: AtomicU64,
+    /// Daemon threads that ended before shutdown (written by whoever watches them).
+    pub threads_failed: AtomicU64,
 }
 
-/// Publisher figures the telemetry thread copies in periodically (the publisher owns them).
-#[derive(Clone, Debug, Default, serde::Serialize)]
-pub struct PublishFigures {
-    /// Current subscribers.
-    pub subscribers: u64,
-    /// The publisher's full stats as JSON, for the status query.
-    pub stats: Value,
-}
-
-/// Latency percentiles in ns.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+/// Latency percentiles in ns (every latency the daemon reports uses this one type).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Samples recorded.
     pub count: u64,
@@ -130,6 +187,49 @@ pub struct Percentiles {
     pub p999: u64,
     /// Largest.
     pub max: u64,
+}
+
+/// A snapshot of the publisher's figures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PublishStats {
+    /// Confirmed leases (receiving samples).
+    pub subscribers: u64,
+    /// Leases held but not yet confirmed.
+    pub pending: u64,
+    /// `publish.max_subscribers`.
+    pub max_subscribers: u64,
+    /// Static destinations configured.
+    pub static_destinations: u64,
+    /// Samples taken from the ring.
+    pub samples: u64,
+    /// Data datagrams sent (subscribers + static destinations).
+    pub sent_datagrams: u64,
+    /// Bytes of those datagrams.
+    pub sent_bytes: u64,
+    /// Sends that failed (counted, fan-out continues).
+    pub send_errors: u64,
+    /// Receive errors on the control socket (mostly ICMP port unreachable from gone clients).
+    pub recv_errors: u64,
+    /// Control datagrams received.
+    pub control_datagrams: u64,
+    /// Well-formed control requests by kind.
+    pub control: BTreeMap<String, u64>,
+    /// ACKs, NAKs and status replies sent.
+    pub replies: BTreeMap<String, u64>,
+    /// Refused requests by NAK reason (whether or not the NAK was sent).
+    pub rejected: BTreeMap<String, u64>,
+    /// Malformed datagrams by reason (ignored).
+    pub malformed: BTreeMap<String, u64>,
+    /// Replies suppressed because they would have been larger than the request.
+    pub amplification_guard: u64,
+    /// NAKs suppressed by the NAK rate limit.
+    pub nak_rate_limited: u64,
+    /// Leases confirmed / expired so far.
+    pub leases_confirmed: u64,
+    /// Leases that ended by expiry.
+    pub leases_expired: u64,
+    /// "wrench received → datagram sent" latency (ns).
+    pub latency_ns: Percentiles,
 }
 
 impl Percentiles {
@@ -148,44 +248,194 @@ impl Percentiles {
     }
 }
 
-/// Everything the daemon counts, shared by `Arc`.
+/// Everything the daemon counts, shared by `Arc` (the FRI thread gets only [`Telemetry::fri`]).
 #[derive(Debug)]
 pub struct Telemetry {
     /// FRI thread counters.
-    pub fri: FriCounters,
+    pub fri: Arc<FriCounters>,
     /// Classifier/recorder counters.
     pub pipe: PipelineCounters,
     reply_latency: Mutex<Histogram<u64>>,
-    publish: Mutex<PublishFigures>,
+    publish: Mutex<Option<PublishStats>>,
     reject_names: [&'static str; REJECT_SLOTS],
     started_mono_ns: u64,
     model_loaded: bool,
-    prior_loaded: AtomicBool,
-    rt_applied: Mutex<crate::rtsetup::RtApplied>,
+    prior_loaded: bool,
+}
+
+/// The status query's view of every counter: what `STATUS` answers (as JSON, plus the
+/// publisher's own figures under `publisher`), what [`Telemetry::snapshot`] returns and what
+/// the daemon's summary carries. Field names are the JSON keys.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// Seconds since the daemon started.
+    pub uptime_s: f64,
+    /// The FRI link.
+    pub fri: FriSnapshot,
+    /// The controller's sequence counter, as the FRI session classified it.
+    pub sequence: SequenceSnapshot,
+    /// CMD → MON fallbacks (an orderly `friStop` included).
+    pub fallbacks_to_mon: u64,
+    /// Watchdog expiries.
+    pub controller_lost: u64,
+    /// Samples dropped because a ring between threads was full.
+    pub rings: RingSnapshot,
+    /// The classifier thread.
+    pub classifier: ClassifierSnapshot,
+    /// The behaviour prior.
+    pub prior: PriorSnapshot,
+    /// The recorder thread.
+    pub recorder: RecorderSnapshot,
+    /// Latencies measured inside the daemon.
+    pub latency_ns: LatencySnapshot,
+    /// The publisher's figures as the telemetry thread last copied them.
+    pub publish: PublishSnapshot,
+    /// What the real-time setup of the FRI thread achieved.
+    pub rt: RtApplied,
+    /// Daemon threads that ended before shutdown (0 in a healthy daemon).
+    #[serde(default)]
+    pub threads_failed: u64,
+    /// The publisher's figures at the moment of a STATUS reply (only in STATUS replies).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub publisher: Option<PublishStats>,
+}
+
+/// `fri` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FriSnapshot {
+    /// A controller is sending (between its first measurement and a watchdog expiry).
+    pub connected: bool,
+    /// Last FRI state (`OFF`, `MON`, `CMD`; `none` before the first measurement).
+    pub state: String,
+    /// Last FRI quality (`UNACCEPTABLE`, `BAD`, `OK`, `PERFECT`; `none` before).
+    pub quality: String,
+    /// Datagrams received (any source, any content).
+    pub datagrams: u64,
+    /// Fresh measurements (answered unless a send failed).
+    pub accepted: u64,
+    /// Replies sent.
+    pub replied: u64,
+    /// Replies the kernel refused.
+    pub reply_errors: u64,
+    /// Datagrams the parser refused, all reasons.
+    pub rejected: u64,
+    /// The same, by reason (only reasons seen).
+    pub rejected_by_reason: BTreeMap<String, u64>,
+    /// Datagrams from sources off `fri.allow`.
+    pub foreign: u64,
+    /// Receive errors other than timeouts.
+    pub recv_errors: u64,
+    /// `replied / accepted` (1 before the first measurement).
+    pub answer_rate: f64,
+}
+
+/// `sequence` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SequenceSnapshot {
+    /// Measurements that continued the sequence by exactly one.
+    pub next: u64,
+    /// Gaps.
+    pub gaps: u64,
+    /// Measurements missing inside gaps.
+    pub missing: u64,
+    /// Duplicates.
+    pub duplicates: u64,
+    /// Late (reordered) measurements.
+    pub reordered: u64,
+    /// New controller sessions after the first.
+    pub restarts: u64,
+}
+
+/// `rings` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RingSnapshot {
+    /// FRI thread → classifier.
+    pub fri_to_classifier_drops: u64,
+    /// Classifier → publisher.
+    pub to_publisher_drops: u64,
+    /// Classifier → recorder.
+    pub to_recorder_drops: u64,
+}
+
+/// `classifier` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClassifierSnapshot {
+    /// A model is loaded.
+    pub model_loaded: bool,
+    /// Samples classified (markers included).
+    pub classified: u64,
+    /// Samples flagged `GAP_FILLED`.
+    pub gap_filled: u64,
+    /// Measurements whose wrench was not finite.
+    pub invalid_wrench: u64,
+    /// Running CSR of the raw decisions against the truth slot (`null` without labels).
+    pub csr_raw: Option<f64>,
+    /// The same for the filtered decisions.
+    pub csr_filtered: Option<f64>,
+}
+
+/// `prior` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PriorSnapshot {
+    /// A behaviour prior is loaded.
+    pub loaded: bool,
+    /// Samples with a valid prior output.
+    pub valid: u64,
+}
+
+/// `recorder` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RecorderSnapshot {
+    /// Samples written.
+    pub recorded: u64,
+    /// Write or flush errors.
+    pub errors: u64,
+}
+
+/// `latency_ns` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LatencySnapshot {
+    /// Datagram received → reply sent.
+    pub reply: Percentiles,
+}
+
+/// `publish` in [`Snapshot`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PublishSnapshot {
+    /// Confirmed subscribers.
+    pub subscribers: u64,
+    /// The publisher's figures (`null` before the first copy).
+    pub stats: Option<PublishStats>,
+}
+
+/// The KRL name of an FRI state wire code, `none` for "none yet" (the one naming:
+/// `FriState::as_str`).
+pub fn state_name(code: u8) -> &'static str {
+    FriState::from_wire(u16::from(code)).map_or("none", FriState::as_str)
+}
+
+/// The KRL name of an FRI quality wire code, `none` for "none yet" (`FriQuality::as_str`).
+pub fn quality_name(code: u8) -> &'static str {
+    FriQuality::from_wire(u16::from(code)).map_or("none", FriQuality::as_str)
 }
 
 impl Telemetry {
     /// New, all zero. `reject_names[i]` names slot `i` in the snapshot ("" = unused).
-    pub fn new(reject_names: [&'static str; REJECT_SLOTS], model_loaded: bool) -> Telemetry {
-        let fri = FriCounters::default();
-        fri.state.store(255, Relaxed);
-        fri.quality.store(255, Relaxed);
+    pub fn new(
+        reject_names: [&'static str; REJECT_SLOTS],
+        model_loaded: bool,
+        prior_loaded: bool,
+    ) -> Telemetry {
         Telemetry {
-            fri,
+            fri: Arc::new(FriCounters::new()),
             pipe: PipelineCounters::default(),
             reply_latency: Mutex::new(new_histogram()),
-            publish: Mutex::new(PublishFigures::default()),
+            publish: Mutex::new(None),
             reject_names,
             started_mono_ns: crate::clock::mono_ns(),
             model_loaded,
-            prior_loaded: AtomicBool::new(false),
-            rt_applied: Mutex::new(Default::default()),
+            prior_loaded,
         }
-    }
-
-    /// Notes that a behaviour prior is loaded (shown in the status under `prior`).
-    pub fn set_prior_loaded(&self, loaded: bool) {
-        self.prior_loaded.store(loaded, Relaxed);
     }
 
     /// Adds a batch of reply latencies handed over by the FRI thread.
@@ -204,118 +454,99 @@ impl Telemetry {
             .unwrap_or_default()
     }
 
-    /// A copy of the cumulative reply-latency histogram.
-    pub fn reply_histogram(&self) -> Histogram<u64> {
-        self.reply_latency
-            .lock()
-            .map(|h| h.clone())
-            .unwrap_or_else(|_| new_histogram())
-    }
-
     /// Stores the publisher's latest figures.
-    pub fn set_publish(&self, figures: PublishFigures) {
+    pub fn set_publish(&self, stats: PublishStats) {
         if let Ok(mut p) = self.publish.lock() {
-            *p = figures;
-        }
-    }
-
-    /// Stores what the RT setup achieved.
-    pub fn set_rt_applied(&self, applied: crate::rtsetup::RtApplied) {
-        if let Ok(mut p) = self.rt_applied.lock() {
-            *p = applied;
+            *p = Some(stats);
         }
     }
 
     /// Rejections by reason name (only non-zero ones).
-    pub fn rejected_by_reason(&self) -> Vec<(&'static str, u64)> {
+    pub fn rejected_by_reason(&self) -> BTreeMap<String, u64> {
         self.reject_names
             .iter()
             .zip(self.fri.rejected_by_reason.iter())
             .filter_map(|(name, c)| {
                 let n = c.load(Relaxed);
-                (n > 0).then_some((if name.is_empty() { "other" } else { *name }, n))
+                let name = if name.is_empty() { "other" } else { *name };
+                (n > 0).then(|| (name.to_owned(), n))
             })
             .collect()
     }
 
-    /// The status query: every counter and latency as JSON.
-    pub fn snapshot(&self) -> Value {
-        let f = &self.fri;
+    /// Every counter and latency now.
+    pub fn snapshot(&self) -> Snapshot {
+        let f = &*self.fri;
+        let s = &f.session;
         let p = &self.pipe;
         let g = |a: &AtomicU64| a.load(Relaxed);
-        let rejected: serde_json::Map<String, Value> = self
-            .rejected_by_reason()
-            .into_iter()
-            .map(|(k, v)| (k.to_owned(), json!(v)))
-            .collect();
         let publish = self.publish.lock().map(|p| p.clone()).unwrap_or_default();
-        let rt = self.rt_applied.lock().map(|r| *r).unwrap_or_default();
-        let state = match f.state.load(Relaxed) {
-            0 => "OFF",
-            1 => "MON",
-            2 => "CMD",
-            _ => "none",
-        };
-        let quality = match f.quality.load(Relaxed) {
-            0 => "UNACCEPTABLE",
-            1 => "BAD",
-            2 => "OK",
-            3 => "PERFECT",
-            _ => "none",
-        };
-        json!({
-            "uptime_s": (crate::clock::mono_ns().saturating_sub(self.started_mono_ns)) as f64 * 1e-9,
-            "fri": {
-                "connected": f.connected.load(Relaxed),
-                "state": state,
-                "quality": quality,
-                "datagrams": g(&f.datagrams),
-                "accepted": g(&f.accepted),
-                "replied": g(&f.replied),
-                "reply_errors": g(&f.reply_errors),
-                "rejected": g(&f.rejected),
-                "rejected_by_reason": rejected,
-                "foreign": g(&f.foreign),
-                "recv_errors": g(&f.recv_errors),
-                "answer_rate": self.answer_rate(),
+        let (accepted, gaps, restarts) = (g(&s.accepted), g(&s.gaps), g(&s.restarts));
+        let (csr_raw, csr_filtered) = self.csr();
+        Snapshot {
+            uptime_s: crate::clock::mono_ns().saturating_sub(self.started_mono_ns) as f64 * 1e-9,
+            fri: FriSnapshot {
+                connected: f.connected.load(Relaxed),
+                state: state_name(f.state.load(Relaxed)).to_owned(),
+                quality: quality_name(f.quality.load(Relaxed)).to_owned(),
+                datagrams: g(&f.datagrams),
+                accepted,
+                replied: g(&f.replied),
+                reply_errors: g(&f.reply_errors),
+                rejected: g(&f.rejected),
+                rejected_by_reason: self.rejected_by_reason(),
+                foreign: g(&f.foreign),
+                recv_errors: g(&f.recv_errors),
+                answer_rate: self.answer_rate(),
             },
-            "sequence": {
-                "next": g(&f.seq_next),
-                "gaps": g(&f.gaps),
-                "missing": g(&f.missing),
-                "duplicates": g(&f.duplicates),
-                "reordered": g(&f.reordered),
-                "restarts": g(&f.restarts),
+            sequence: SequenceSnapshot {
+                // Every fresh measurement is the first, a next, a gap or a restart.
+                next: accepted.saturating_sub(gaps + restarts + u64::from(accepted > 0)),
+                gaps,
+                missing: g(&s.missing),
+                duplicates: g(&s.duplicates),
+                reordered: g(&s.reordered),
+                restarts,
             },
-            "fallbacks_to_mon": g(&f.fallbacks_to_mon),
-            "controller_lost": g(&f.controller_lost),
-            "rings": {
-                "fri_to_classifier_drops": g(&f.ring_drops),
-                "to_publisher_drops": g(&p.publish_ring_drops),
-                "to_recorder_drops": g(&p.record_ring_drops),
+            fallbacks_to_mon: g(&s.fallbacks),
+            controller_lost: g(&s.lost),
+            rings: RingSnapshot {
+                fri_to_classifier_drops: g(&f.ring_drops),
+                to_publisher_drops: g(&p.publish_ring_drops),
+                to_recorder_drops: g(&p.record_ring_drops),
             },
-            "classifier": {
-                "model_loaded": self.model_loaded,
-                "classified": g(&p.classified),
-                "gap_filled": g(&p.gap_filled),
-                "invalid_wrench": g(&p.invalid_wrench),
-                "csr_raw": self.csr().0,
-                "csr_filtered": self.csr().1,
+            classifier: ClassifierSnapshot {
+                model_loaded: self.model_loaded,
+                classified: g(&p.classified),
+                gap_filled: g(&p.gap_filled),
+                invalid_wrench: g(&p.invalid_wrench),
+                csr_raw,
+                csr_filtered,
             },
-            "prior": {
-                "loaded": self.prior_loaded.load(Relaxed),
-                "valid": g(&p.prior_valid),
+            prior: PriorSnapshot {
+                loaded: self.prior_loaded,
+                valid: g(&p.prior_valid),
             },
-            "recorder": { "recorded": g(&p.recorded), "errors": g(&p.record_errors) },
-            "latency_ns": { "reply": self.reply_latency() },
-            "publish": publish,
-            "rt": rt,
-        })
+            recorder: RecorderSnapshot {
+                recorded: g(&p.recorded),
+                errors: g(&p.record_errors),
+            },
+            latency_ns: LatencySnapshot {
+                reply: self.reply_latency(),
+            },
+            publish: PublishSnapshot {
+                subscribers: publish.as_ref().map_or(0, |p| p.subscribers),
+                stats: publish,
+            },
+            rt: f.rt_applied(),
+            threads_failed: g(&p.threads_failed),
+            publisher: None,
+        }
     }
 
     /// Replies per accepted measurement (1.0 when nothing arrived yet).
     pub fn answer_rate(&self) -> f64 {
-        let acc = self.fri.accepted.load(Relaxed);
+        let acc = self.fri.session.accepted.load(Relaxed);
         if acc == 0 {
             1.0
         } else {
@@ -338,34 +569,32 @@ impl Telemetry {
 
     /// Logs one status line.
     pub fn log_status(&self) {
-        let f = &self.fri;
-        let g = |a: &AtomicU64| a.load(Relaxed);
-        let lat = self.reply_latency();
-        let subs = self.publish.lock().map(|p| p.subscribers).unwrap_or(0);
+        let s = self.snapshot();
+        let (f, q, r, lat) = (&s.fri, &s.sequence, &s.rings, &s.latency_ns.reply);
         tracing::info!(
             target: "contactd::status",
             "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
              drops fri/pub/rec {}/{}/{} | {} subscribers | {} recorded",
-            g(&f.datagrams),
-            g(&f.replied),
-            self.answer_rate(),
-            g(&f.rejected),
-            g(&f.foreign),
-            g(&f.gaps),
-            g(&f.missing),
-            g(&f.duplicates),
-            g(&f.reordered),
-            g(&f.restarts),
-            g(&f.controller_lost),
-            g(&f.fallbacks_to_mon),
+            f.datagrams,
+            f.replied,
+            f.answer_rate,
+            f.rejected,
+            f.foreign,
+            q.gaps,
+            q.missing,
+            q.duplicates,
+            q.reordered,
+            q.restarts,
+            s.controller_lost,
+            s.fallbacks_to_mon,
             lat.p50 as f64 / 1e3,
             lat.p999 as f64 / 1e3,
-            g(&f.ring_drops),
-            g(&self.pipe.publish_ring_drops),
-            g(&self.pipe.record_ring_drops),
-            subs,
-            g(&self.pipe.recorded),
+            r.fri_to_classifier_drops,
+            r.to_publisher_drops,
+            r.to_recorder_drops,
+            s.publish.subscribers,
+            s.recorder.recorded,
         );
     }
 }
@@ -458,7 +687,7 @@ mod tests {
 
     #[test]
     fn exchange_moves_counts_without_losing_any() {
-        let t = Telemetry::new([""; REJECT_SLOTS], false);
+        let t = Telemetry::new([""; REJECT_SLOTS], false, false);
         let (mut ex, mut drain) = latency_exchange(2);
         for round in 0..5u64 {
             for i in 0..100 {
@@ -476,13 +705,38 @@ mod tests {
     fn snapshot_names_reasons_and_rates() {
         let mut names = [""; REJECT_SLOTS];
         names[1] = "length";
-        let t = Telemetry::new(names, true);
+        let t = Telemetry::new(names, true, false);
         t.fri.rejected_by_reason[1].fetch_add(3, Relaxed);
-        t.fri.accepted.fetch_add(10, Relaxed);
+        t.fri.session.accepted.fetch_add(10, Relaxed);
         t.fri.replied.fetch_add(10, Relaxed);
         let s = t.snapshot();
-        assert_eq!(s["fri"]["rejected_by_reason"]["length"], 3);
-        assert_eq!(s["fri"]["answer_rate"], 1.0);
-        assert_eq!(s["classifier"]["model_loaded"], true);
+        assert_eq!(s.fri.rejected_by_reason["length"], 3);
+        assert_eq!(s.fri.answer_rate, 1.0);
+        assert!(s.classifier.model_loaded);
+        assert_eq!(
+            (s.fri.state.as_str(), s.fri.quality.as_str()),
+            ("none", "none")
+        );
+        // The JSON a STATUS query answers reads back into the same typed snapshot.
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["fri"]["rejected_by_reason"]["length"], 3);
+        let back: Snapshot = serde_json::from_value(json).unwrap();
+        assert_eq!(back, s);
+    }
+
+    #[test]
+    fn state_and_quality_names_are_the_fri_crate_s() {
+        for s in [FriState::Off, FriState::Mon, FriState::Cmd] {
+            assert_eq!(state_name(s.to_wire() as u8), s.as_str());
+        }
+        for q in [
+            FriQuality::Unacceptable,
+            FriQuality::Bad,
+            FriQuality::Ok,
+            FriQuality::Perfect,
+        ] {
+            assert_eq!(quality_name(q.to_wire() as u8), q.as_str());
+        }
+        assert_eq!(state_name(255), "none");
     }
 }

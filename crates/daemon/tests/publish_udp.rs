@@ -11,8 +11,11 @@ use std::time::{Duration, Instant};
 
 use contactd_classifier::Output;
 use contactd_daemon::clock;
-use contactd_daemon::publish::{PublishConfig, Publisher, PublisherHandle, StaticDestination};
+use contactd_daemon::publish::{
+    Publisher, PublisherHandle, RawPublish, StaticDestination, StatusFn,
+};
 use contactd_daemon::sample::{ClassifiedSample, WrenchSample, flags};
+use contactd_daemon::telemetry::Snapshot;
 use contactd_fri::wire::{FriQuality, FriState};
 use contactd_subscriber::client::{ClientError, Message, SubscribeOptions, Subscriber, status};
 use contactd_subscriber::protocol::{
@@ -111,8 +114,8 @@ impl Rig {
     }
 }
 
-fn config() -> PublishConfig {
-    PublishConfig {
+fn config() -> RawPublish {
+    RawPublish {
         listen: "127.0.0.1:0".parse().unwrap(),
         allow: vec!["127.0.0.1/32".parse().unwrap()],
         nak_rate_per_s: 10_000,
@@ -120,15 +123,19 @@ fn config() -> PublishConfig {
     }
 }
 
-fn start(cfg: PublishConfig) -> Rig {
+fn start(cfg: RawPublish) -> Rig {
     start_with(cfg, sample)
 }
 
-fn start_with(cfg: PublishConfig, make: fn(u64) -> ClassifiedSample) -> Rig {
+fn start_with(cfg: RawPublish, make: fn(u64) -> ClassifiedSample) -> Rig {
     let (mut tx, rx) = rtrb::RingBuffer::<ClassifiedSample>::new(4096);
-    let status = Arc::new(|| serde_json::json!({"daemon": "test", "answered": 42}));
+    let status: StatusFn = Arc::new(|| {
+        let mut s = Snapshot::default();
+        s.fri.replied = 42;
+        s
+    });
     let publisher = Publisher::spawn(
-        &cfg,
+        &cfg.validate().unwrap(),
         PHASES.iter().map(|s| s.to_string()).collect(),
         rx,
         status,
@@ -349,7 +356,7 @@ fn without_a_prior_encoding_2_says_no_prior_and_json_has_no_prior_key() {
 
 #[test]
 fn renew_keeps_a_short_lease_alive() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         lease_s: 0.3,
         ..config()
     });
@@ -367,7 +374,7 @@ fn renew_keeps_a_short_lease_alive() {
 
 #[test]
 fn lease_expires_without_renewal() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         lease_s: 0.3,
         ..config()
     });
@@ -448,7 +455,7 @@ fn unsubscribe_stops_the_stream() {
 
 #[test]
 fn max_subscribers_refuses_one_more() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         max_subscribers: 3,
         ..config()
     });
@@ -547,7 +554,7 @@ fn protocol_sample_bytes() -> Vec<u8> {
 
 #[test]
 fn subscribe_flood_from_many_ports_stays_bounded() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         max_subscribers: 8,
         pending_timeout_s: 0.3,
         ..config()
@@ -592,7 +599,7 @@ fn subscribe_flood_from_many_ports_stays_bounded() {
 
 #[test]
 fn no_reply_to_an_unaccepted_request_is_larger_than_it() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         max_subscribers: 1,
         ..config()
     });
@@ -685,7 +692,7 @@ fn static_destination_receives_without_subscribing() {
         multicast_interface: None,
         multicast_loop: None,
     };
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         destinations: vec![
             dest(rx_bin.local_addr().unwrap(), Encoding::Binary, 1),
             dest(rx_json.local_addr().unwrap(), Encoding::Json, 2),
@@ -717,8 +724,7 @@ fn static_destination_receives_without_subscribing() {
 fn status_query_answers_allowed_sources_only() {
     let rig = start(config());
     let v = status(rig.addr()).unwrap();
-    assert_eq!(v["daemon"], "test");
-    assert_eq!(v["answered"], 42);
+    assert_eq!(v["fri"]["replied"], 42);
     assert!(v["publisher"]["control"]["status"].as_u64().unwrap() >= 1);
     // A STATUS that cannot hold the answer gets a NAK naming the size that would.
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -733,7 +739,7 @@ fn status_query_answers_allowed_sources_only() {
     assert_eq!(id, 4242);
     assert!(got[0].len() <= big.len());
     let v: serde_json::Value = serde_json::from_str(text).unwrap();
-    assert_eq!(v["daemon"], "test");
+    assert_eq!(v["fri"]["replied"], 42);
     // Foreign: refused.
     let foreign = UdpSocket::bind("127.0.0.2:0").unwrap();
     let got = replies(&foreign, rig.addr(), &big, Duration::from_millis(200));
@@ -754,24 +760,23 @@ fn shutdown_returns_final_stats_and_invalid_config_is_refused() {
     let st = publisher.shutdown();
     assert!(st.samples > 0 && st.sent_datagrams > 0);
 
-    let (_tx, rx) = rtrb::RingBuffer::<ClassifiedSample>::new(4);
-    let e = Publisher::spawn(
-        &PublishConfig {
-            max_subscribers: 0,
-            ..config()
-        },
-        vec![],
-        rx,
-        Arc::new(|| serde_json::Value::Null),
-    )
+    // A bad section never reaches the publisher: only a validated one can be handed to it.
+    let e = RawPublish {
+        max_subscribers: 0,
+        ..config()
+    }
+    .validate()
     .unwrap_err();
-    assert!(e.to_string().contains("publish.max_subscribers = 0"), "{e}");
+    assert!(
+        e.to_string().contains("`publish.max_subscribers` = 0"),
+        "{e}"
+    );
     let _ = Encoding::Json;
 }
 
 #[test]
 fn python_subscriber_decodes_a_live_stream() {
-    let rig = start(PublishConfig {
+    let rig = start(RawPublish {
         // Short lease so the script's renewals are exercised within the run.
         lease_s: 0.3,
         ..config()

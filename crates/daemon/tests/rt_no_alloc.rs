@@ -19,7 +19,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use contactd_daemon::rt::{RtLoop, reject_names};
+use contactd_daemon::clock::SystemClock;
+use contactd_daemon::rt::{RtLoop, RtParts, reject_names};
 use contactd_daemon::sample::flags;
 use contactd_daemon::telemetry::{Telemetry, latency_exchange};
 use contactd_fri::session::{Session, SessionConfig};
@@ -104,21 +105,22 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     )
     .unwrap();
     let addr = socket.local_addr().unwrap();
-    let telemetry = Arc::new(Telemetry::new(reject_names(), false));
+    let telemetry = Arc::new(Telemetry::new(reject_names(), false, false));
     let (tx, mut rx) = rtrb::RingBuffer::new(8192);
     let (latency, mut drain) = latency_exchange(4);
     let shutdown = Arc::new(AtomicBool::new(false));
-    let mut rt = RtLoop::new(
+    let mut rt = RtLoop::new(RtParts {
         socket,
-        Session::new(SessionConfig::default()),
+        session: Session::new(SessionConfig::default()),
         tx,
-        Arc::clone(&telemetry),
+        counters: Arc::clone(&telemetry.fri),
         latency,
-        None,
-        Arc::clone(&shutdown),
-        8,
-        Duration::from_millis(20),
-    );
+        wake: None,
+        shutdown: Arc::clone(&shutdown),
+        truth_slot: 8,
+        max_wait: Duration::from_millis(20),
+        clock: SystemClock,
+    });
 
     // The controller: a script of (datagram, pause-after) sent from another thread, replies
     // read back and checked.
@@ -187,7 +189,7 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     };
 
     // Warm-up on this thread.
-    while telemetry.fri.accepted.load(Ordering::Relaxed) < 200 {
+    while telemetry.fri.session.accepted.load(Ordering::Relaxed) < 200 {
         rt.step();
     }
     let allocs = count_allocs(|| {
@@ -205,13 +207,13 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     );
     // The counted stretch really exercised every path.
     assert_eq!(replies, f.replied.load(Ordering::Relaxed));
-    assert_eq!(f.gaps.load(Ordering::Relaxed), 1);
-    assert_eq!(f.missing.load(Ordering::Relaxed), 2);
-    assert_eq!(f.duplicates.load(Ordering::Relaxed), 1);
+    assert_eq!(f.session.gaps.load(Ordering::Relaxed), 1);
+    assert_eq!(f.session.missing.load(Ordering::Relaxed), 2);
+    assert_eq!(f.session.duplicates.load(Ordering::Relaxed), 1);
     assert_eq!(f.rejected.load(Ordering::Relaxed), 1);
-    assert_eq!(f.controller_lost.load(Ordering::Relaxed), 1);
-    assert_eq!(f.restarts.load(Ordering::Relaxed), 1);
-    assert_eq!(f.fallbacks_to_mon.load(Ordering::Relaxed), 1);
+    assert_eq!(f.session.lost.load(Ordering::Relaxed), 1);
+    assert_eq!(f.session.restarts.load(Ordering::Relaxed), 1);
+    assert_eq!(f.session.fallbacks.load(Ordering::Relaxed), 1);
     assert!(
         telemetry.reply_latency().count > 0,
         "latency was handed over"
@@ -235,7 +237,7 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
     let text = std::fs::read_to_string(root.join("config/models/shore30.json")).unwrap();
     let model = contactd_classifier::Model::from_json(&text).unwrap();
     let prior =
-        contactd_daemon::load_prior(&root.join("config/models/prior.json"), Some("shore30"))
+        contactd_daemon::load::prior(&root.join("config/models/prior.json"), Some("shore30"))
             .unwrap();
     let run = contactd_recording::load_run(&root.join("sim/runs/shore30/run_05.mcap")).unwrap();
     let n = 3000.min(run.len());
@@ -267,7 +269,7 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
         })
         .collect();
 
-    let telemetry = Arc::new(Telemetry::new(reject_names(), true));
+    let telemetry = Arc::new(Telemetry::new(reject_names(), true, true));
     let (mut tx, rx) = rtrb::RingBuffer::new(8192);
     let (ptx, mut prx) = rtrb::RingBuffer::<ClassifiedSample>::new(8192);
     let (rtx, rrx) = rtrb::RingBuffer::<ClassifiedSample>::new(8192);

@@ -12,15 +12,18 @@
 use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 
 use contactd_daemon::Daemon;
-use contactd_daemon::config::Config;
-use contactd_daemon::sample::flags;
+use contactd_daemon::clock;
+use contactd_daemon::config::{Config, RawConfig};
+use contactd_emulator::QualityLevel;
+use contactd_fri::wire::FriQuality;
 use contactd_subscriber::Encoding;
 use contactd_subscriber::client::{Message, SubscribeOptions, Subscriber};
+use contactd_subscriber::protocol::flags;
 
 /// Arguments of `contactd demo`.
 #[derive(Debug, clap::Args)]
@@ -106,6 +109,30 @@ fn name(phases: &[String], label: i32) -> &str {
         .unwrap_or("?")
 }
 
+/// The index of each sample in controller time from its 16-bit `fri_seq`, unwrapped across
+/// the counter's wrap (each step forward is taken modulo 2^16 from the previous sample).
+#[derive(Debug, Default)]
+struct SeqClock {
+    last: Option<u16>,
+    index: u64,
+}
+
+impl SeqClock {
+    fn index(&mut self, seq: u16) -> u64 {
+        if let Some(last) = self.last {
+            self.index += u64::from(seq.wrapping_sub(last));
+        }
+        self.last = Some(seq);
+        self.index
+    }
+}
+
+/// The KRC's final link quality for a person, in the FRI naming (`PERFECT`, ...).
+fn quality_text(q: Option<QualityLevel>) -> &'static str {
+    q.and_then(|q| FriQuality::from_wire(q.index() as u16))
+        .map_or("none (no measurement was judged)", FriQuality::as_str)
+}
+
 /// Median of finite values (sorts in place); NaN for none.
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -175,25 +202,24 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     let period_ms = (1000.0 / rate_hz).round().clamp(1.0, 100.0) as u32;
     let n_run = run.len();
 
-    let mut cfg = Config::default();
-    cfg.fri.listen = SocketAddr::from(([127, 0, 0, 1], 0));
-    cfg.set_publish_listen(SocketAddr::from(([127, 0, 0, 1], 0)));
-    cfg.classifier.model = Some(model_path.clone());
-    cfg.prior.model = prior_path.clone();
+    let mut raw = RawConfig::default();
+    raw.fri.listen = Some("127.0.0.1:0".to_owned());
+    raw.publish.listen = SocketAddr::from(([127, 0, 0, 1], 0));
+    raw.classifier.model = Some(model_path.clone());
+    raw.prior.model = prior_path.clone();
     if prior_path.is_some() {
-        cfg.prior.material = Some(
+        raw.prior.material = Some(
             args.prior_material
                 .clone()
                 .unwrap_or_else(|| args.material.clone()),
         );
     }
-    cfg.record.path = Some(args.record.clone());
-    cfg.telemetry.status_interval = None;
-    let handle = Daemon::start(cfg).context("starting the daemon")?;
+    raw.record.path = Some(args.record.clone());
+    raw.telemetry.status_interval_s = Some(0.0);
+    let cfg = Config::from_raw(raw)?;
+    let handle = Daemon::start(cfg)?;
     let phases = handle.phases().to_vec();
-    let publish = handle
-        .publish_addr()
-        .context("the publisher is not running")?;
+    let publish = handle.publish_addr();
     let opts = SubscribeOptions {
         encoding: Some(if prior_path.is_some() {
             Encoding::BinaryPrior
@@ -238,14 +264,16 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     }
     let mut tally = Tally::default();
     let mut deviations: Vec<f64> = Vec::new();
-    let mut first_seq: Option<u16> = None;
+    // Controller time from the 16-bit counter, unwrapped: a run longer than 65 536 samples
+    // (11 minutes at 100 Hz) keeps counting instead of starting again at 0.
+    let mut seq_clock = SeqClock::default();
     let mut next_line_s = 0.0;
     let line_every = 0.5;
-    let mut last_rx = Instant::now();
+    let mut last_rx = clock::instant();
     loop {
         match sub.recv(Duration::from_millis(20)) {
             Ok(Some(Message::Sample(s))) => {
-                last_rx = Instant::now();
+                last_rx = clock::instant();
                 tally.samples += 1;
                 if s.flags & flags::CONTROLLER_LOST != 0 {
                     tally.lost_markers += 1;
@@ -254,8 +282,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                 if s.flags & flags::GAP_FILLED != 0 {
                     tally.gap_filled += 1;
                 }
-                let first = *first_seq.get_or_insert(s.fri_seq);
-                let k = usize::from(s.fri_seq.wrapping_sub(first));
+                let k = seq_clock.index(s.fri_seq);
                 let t = k as f64 * f64::from(period_ms) * 1e-3;
                 let live = s.decision_label();
                 let filt = s.decision_filtered_label();
@@ -271,7 +298,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                     tally.raw_ok += u64::from(live == s.truth_phase);
                     tally.filtered_ok += u64::from(filt == s.truth_phase);
                 }
-                if !args.quiet && t >= next_line_s && k < n_run {
+                if !args.quiet && t >= next_line_s && k < n_run as u64 {
                     next_line_s += line_every;
                     let (raw, fil) = tally.csr();
                     let p = if s.valid && filt > 0 {
@@ -310,20 +337,20 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     writeln!(out, "summary")?;
     writeln!(
         out,
-        "  emulator: {} measurements sent, {} answered (answer rate {:.4}), {} in time, violations {}, final quality {:?}",
+        "  emulator: {} measurements sent, {} answered (answer rate {:.4}), {} in time, violations {}, final quality {}",
         report.sent,
         report.answered,
         report.answer_rate,
         report.answered_in_time,
         report.violations.total(),
-        report.quality.final_level
+        quality_text(report.quality.final_level)
     )?;
     writeln!(
         out,
         "  round trip (emulator): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs",
         report.rtt_us.p50, report.rtt_us.p99, report.rtt_us.p999
     )?;
-    let l = summary.reply_latency;
+    let l = s.latency_ns.reply;
     writeln!(
         out,
         "  in-daemon reply (received → sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs",
@@ -350,16 +377,16 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     writeln!(
         out,
         "  counters: {} datagrams, {} rejected, {} gaps, {} duplicates, {} restarts, {} controller lost, {} fallbacks to MON, ring drops {}/{}/{}",
-        s["fri"]["datagrams"],
-        s["fri"]["rejected"],
-        s["sequence"]["gaps"],
-        s["sequence"]["duplicates"],
-        s["sequence"]["restarts"],
-        s["controller_lost"],
-        s["fallbacks_to_mon"],
-        s["rings"]["fri_to_classifier_drops"],
-        s["rings"]["to_publisher_drops"],
-        s["rings"]["to_recorder_drops"]
+        s.fri.datagrams,
+        s.fri.rejected,
+        s.sequence.gaps,
+        s.sequence.duplicates,
+        s.sequence.restarts,
+        s.controller_lost,
+        s.fallbacks_to_mon,
+        s.rings.fri_to_classifier_drops,
+        s.rings.to_publisher_drops,
+        s.rings.to_recorder_drops
     )?;
     let prior_median = median(&mut deviations);
     if prior_path.is_some() {
@@ -378,10 +405,14 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
             p.display(),
             summary.recorded
         )?,
-        None => writeln!(out, "  recording: FAILED ({:?})", summary.record_error)?,
+        None => writeln!(
+            out,
+            "  recording: failed: {}",
+            summary.record_error.as_deref().unwrap_or("no reason given")
+        )?,
     }
-    if let Some(f) = &summary.failure {
-        bail!("daemon failure: {f}");
+    if !summary.failures.is_empty() {
+        bail!("the daemon failed: {}", summary.failures.join("; "));
     }
     let Some(path) = summary.recording.clone() else {
         bail!("the recording could not be finished");
@@ -389,7 +420,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     Ok(DemoOutcome {
         sent: report.sent,
         answered: report.answered,
-        accepted: summary.snapshot["fri"]["accepted"].as_u64().unwrap_or(0),
+        accepted: summary.snapshot.fri.accepted,
         received: tally.samples,
         csr: (raw, fil),
         prior: prior_path,
@@ -397,4 +428,31 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         prior_deviation_median: prior_median,
         recording: Some((path, summary.recorded)),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_time_keeps_counting_across_the_16_bit_wrap() {
+        let mut c = SeqClock::default();
+        let start = 65_000u16;
+        let mut last = 0;
+        for i in 0..70_000u64 {
+            last = c.index(start.wrapping_add(i as u16));
+            assert_eq!(last, i, "sample {i}");
+        }
+        assert_eq!(last, 69_999);
+        // A gap of 5 lost measurements across the wrap is 5 steps, not 65 531 back.
+        let mut c = SeqClock::default();
+        c.index(65_534);
+        assert_eq!(c.index(3), 5);
+    }
+
+    #[test]
+    fn final_quality_reads_as_a_word() {
+        assert_eq!(quality_text(Some(QualityLevel::Perfect)), "PERFECT");
+        assert!(!quality_text(None).contains("None"));
+    }
 }

@@ -67,6 +67,24 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// The text `contactd` prints for an error: the message, then each cause in the chain that
+/// the text so far does not already say (many errors print their cause and also return it as
+/// their `source`; printing both would say the same thing twice).
+pub fn error_text(err: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in err.chain() {
+        let c = cause.to_string();
+        if out.contains(c.as_str()) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&c);
+    }
+    out
+}
+
 /// Installs a `tracing` subscriber for the CLI (RUST_LOG, default `info`); a second call is a
 /// no-op.
 pub fn init_tracing() {

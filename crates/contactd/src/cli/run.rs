@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use contactd_daemon::config::Config;
+use contactd_daemon::config::{Config, RawConfig};
 use contactd_daemon::{Daemon, Summary};
 
 /// Arguments of `contactd run`; flags override the config file.
@@ -47,84 +47,79 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&shutdown))
             .with_context(|| format!("installing the handler for signal {sig}"))?;
     }
-    let handle = Daemon::start(cfg).context("starting the daemon")?;
+    let mut handle = Daemon::start(cfg)?;
     tracing::info!(
         fri = %handle.fri_addr(),
-        publish = %handle
-            .publish_addr()
-            .map_or_else(|| "off".to_owned(), |a| a.to_string()),
+        publish = %handle.publish_addr(),
         "contactd running; SIGINT or SIGTERM to stop"
     );
     while !shutdown.load(Ordering::Relaxed) && !handle.is_failed() {
-        std::thread::sleep(Duration::from_millis(50));
+        // A failed recorder, publisher or telemetry thread is logged and counted here; the
+        // daemon keeps answering the controller and the exit status reports it at the end.
+        handle.poll_failures();
+        std::thread::park_timeout(Duration::from_millis(50));
     }
     tracing::info!("shutting down");
     let summary = handle.shutdown();
     println!("{}", render_summary(&summary));
-    if let Some(err) = &summary.failure {
-        anyhow::bail!("daemon stopped on an error: {err}");
+    if !summary.failures.is_empty() {
+        anyhow::bail!(
+            "the daemon stopped on an error: {}",
+            summary.failures.join("; ")
+        );
     }
     Ok(())
 }
 
-/// The config file (or defaults) with the command-line overrides applied, validated.
+/// The config file (or defaults) with the command-line overrides applied to the raw values,
+/// then validated once.
 pub fn load_config(args: &Args) -> anyhow::Result<Config> {
-    let mut cfg = match &args.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default(),
+    let mut raw = match &args.config {
+        Some(path) => RawConfig::load(path)?,
+        None => RawConfig::default(),
     };
     if let Some(a) = args.fri_listen {
-        cfg.fri.listen = a;
+        raw.fri.listen = Some(a.to_string());
     }
     if let Some(a) = args.publish_listen {
-        cfg.set_publish_listen(a);
+        raw.publish.listen = a;
     }
     if let Some(m) = &args.model {
-        cfg.classifier.model = Some(m.clone());
+        raw.classifier.model = Some(m.clone());
     }
     if let Some(p) = &args.prior {
-        cfg.prior.model = Some(p.clone());
+        raw.prior.model = Some(p.clone());
     }
     if let Some(m) = &args.prior_material {
-        if m.trim().is_empty() {
-            anyhow::bail!("--prior-material: expected a material name of the prior model");
-        }
-        cfg.prior.material = Some(m.clone());
-    }
-    if cfg.prior.material.is_some() && cfg.prior.model.is_none() {
-        anyhow::bail!("--prior-material needs a prior model (--prior or prior.model)");
+        raw.prior.material = Some(m.clone());
     }
     if let Some(r) = &args.record {
-        cfg.record.path = Some(r.clone());
+        raw.record.path = Some(r.clone());
     }
-    Ok(cfg)
+    Ok(Config::from_raw(raw)?)
 }
 
 /// The daemon's summary for a person: one line per area.
 pub fn render_summary(summary: &Summary) -> String {
     let s = &summary.snapshot;
-    let fri = &s["fri"];
-    let seq = &s["sequence"];
+    let (fri, seq, r, l) = (&s.fri, &s.sequence, &s.rings, &s.latency_ns.reply);
     let mut out = String::new();
     out.push_str(&format!(
-            "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign\n",
-            fri["datagrams"], fri["accepted"], fri["replied"],
-            fri["answer_rate"].as_f64().unwrap_or(0.0), fri["rejected"], fri["foreign"]
-        ));
+        "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign\n",
+        fri.datagrams, fri.accepted, fri.replied, fri.answer_rate, fri.rejected, fri.foreign
+    ));
     out.push_str(&format!(
-            "sequence: {} gaps ({} missing), {} duplicates, {} reordered, {} restarts; {} controller lost, {} fallbacks to MON\n",
-            seq["gaps"], seq["missing"], seq["duplicates"], seq["reordered"], seq["restarts"],
-            s["controller_lost"], s["fallbacks_to_mon"]
-        ));
-    let l = summary.reply_latency;
+        "sequence: {} gaps ({} missing), {} duplicates, {} reordered, {} restarts; {} controller lost, {} fallbacks to MON\n",
+        seq.gaps, seq.missing, seq.duplicates, seq.reordered, seq.restarts,
+        s.controller_lost, s.fallbacks_to_mon
+    ));
     out.push_str(&format!(
-            "reply latency (received → reply sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} replies)\n",
-            l.p50 as f64 / 1e3, l.p99 as f64 / 1e3, l.p999 as f64 / 1e3, l.max as f64 / 1e3, l.count
-        ));
-    let r = &s["rings"];
+        "reply latency (received → reply sent): p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} replies)\n",
+        l.p50 as f64 / 1e3, l.p99 as f64 / 1e3, l.p999 as f64 / 1e3, l.max as f64 / 1e3, l.count
+    ));
     out.push_str(&format!(
         "ring drops: FRI→classifier {}, →publisher {}, →recorder {}\n",
-        r["fri_to_classifier_drops"], r["to_publisher_drops"], r["to_recorder_drops"]
+        r.fri_to_classifier_drops, r.to_publisher_drops, r.to_recorder_drops
     ));
     match &summary.recording {
         Some(p) => out.push_str(&format!(
@@ -136,6 +131,9 @@ pub fn render_summary(summary: &Summary) -> String {
     }
     if let Some(e) = &summary.record_error {
         out.push_str(&format!("recorder error: {e}\n"));
+    }
+    for f in &summary.failures {
+        out.push_str(&format!("failed: {f}\n"));
     }
     out
 }

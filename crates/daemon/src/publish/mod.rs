@@ -23,7 +23,6 @@
 //! - Latency "wrench received (`sample.recv_mono_ns`) → datagram sent" is recorded per
 //!   datagram in an hdrhistogram with fixed bounds (1 ns ..= 60 s, 3 significant digits).
 
-pub mod config;
 pub mod control;
 pub mod subscriptions;
 
@@ -37,14 +36,14 @@ use std::time::Duration;
 
 use contactd_fri::wire::{FriQuality, FriState};
 use hdrhistogram::Histogram;
-use serde::Serialize;
 
-pub use config::{ConfigError, PublishConfig, StaticDestination};
+pub use crate::config::{PublishConfig, RawPublish, StaticDestination};
 pub use contactd_subscriber::protocol::{Encoding, SampleRepr};
 pub use control::ControlCounters;
 
 use crate::clock;
 use crate::sample::ClassifiedSample;
+use crate::telemetry::{Percentiles, PublishStats, Snapshot};
 use contactd_subscriber::protocol::{
     ACK_MAX_LEN, MAX_PHASES, MalformedKind, NO_DECISION, NakReason, PriorRepr, SAMPLE_LEN,
     SAMPLE_PRIOR_LEN, prior_flags,
@@ -60,153 +59,79 @@ const HIST_MAX_NS: u64 = 60_000_000_000;
 /// Errors of [`Publisher::spawn`].
 #[derive(Debug, thiserror::Error)]
 pub enum PublishError {
-    /// The `[publish]` section is invalid.
-    #[error("config [publish]: {0}")]
-    Config(#[from] ConfigError),
     /// The control/data socket could not be bound.
-    #[error("publish: cannot bind UDP {addr}: {source}")]
+    #[error("publish.listen {addr}: cannot bind: {error}")]
     Bind {
         /// The address from `publish.listen`.
         addr: SocketAddr,
-        /// The OS error.
-        source: io::Error,
+        /// The OS error (in the message, not repeated as a source).
+        error: io::Error,
     },
     /// A socket option or static destination socket failed.
-    #[error("publish: {what}: {source}")]
+    #[error("{what}: {error}")]
     Socket {
-        /// Which step.
+        /// Which key and step.
         what: String,
-        /// The OS error.
-        source: io::Error,
+        /// The OS error (in the message, not repeated as a source).
+        error: io::Error,
     },
     /// The runtime or thread could not be started.
     #[error("publish: cannot start the publisher thread: {0}")]
     Thread(io::Error),
 }
 
-/// Latency percentiles in ns.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct LatencySummary {
-    /// Datagrams recorded.
-    pub count: u64,
-    /// Median.
-    pub p50: u64,
-    /// 99th percentile.
-    pub p99: u64,
-    /// 99.9th percentile.
-    pub p999: u64,
-    /// Largest.
-    pub max: u64,
-}
-
-impl LatencySummary {
-    fn of(h: &Histogram<u64>) -> LatencySummary {
-        if h.is_empty() {
-            return LatencySummary::default();
-        }
-        LatencySummary {
-            count: h.len(),
-            p50: h.value_at_quantile(0.5),
-            p99: h.value_at_quantile(0.99),
-            p999: h.value_at_quantile(0.999),
-            max: h.max(),
-        }
+/// The publisher's figures now.
+fn build_stats(shared: &Shared) -> PublishStats {
+    let c = shared.control.lock().map(|c| c.clone()).unwrap_or_default();
+    let latency_ns = shared
+        .hist
+        .lock()
+        .map(|h| Percentiles::of(&h))
+        .unwrap_or_default();
+    let mut rejected = BTreeMap::new();
+    for r in NakReason::ALL {
+        rejected.insert(r.name().to_owned(), c.rejected_of(r));
     }
-}
-
-/// A snapshot of the publisher's figures.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct PublishStats {
-    /// Confirmed leases (receiving samples).
-    pub subscribers: u64,
-    /// Leases held but not yet confirmed.
-    pub pending: u64,
-    /// `publish.max_subscribers`.
-    pub max_subscribers: u64,
-    /// Static destinations configured.
-    pub static_destinations: u64,
-    /// Samples taken from the ring.
-    pub samples: u64,
-    /// Data datagrams sent (subscribers + static destinations).
-    pub sent_datagrams: u64,
-    /// Bytes of those datagrams.
-    pub sent_bytes: u64,
-    /// Sends that failed (counted, fan-out continues).
-    pub send_errors: u64,
-    /// Receive errors on the control socket (mostly ICMP port unreachable from gone clients).
-    pub recv_errors: u64,
-    /// Control datagrams received.
-    pub control_datagrams: u64,
-    /// Well-formed control requests by kind.
-    pub control: BTreeMap<&'static str, u64>,
-    /// ACKs, NAKs and status replies sent.
-    pub replies: BTreeMap<&'static str, u64>,
-    /// Refused requests by NAK reason (whether or not the NAK was sent).
-    pub rejected: BTreeMap<&'static str, u64>,
-    /// Malformed datagrams by reason (ignored).
-    pub malformed: BTreeMap<&'static str, u64>,
-    /// Replies suppressed because they would have been larger than the request.
-    pub amplification_guard: u64,
-    /// NAKs suppressed by the NAK rate limit.
-    pub nak_rate_limited: u64,
-    /// Leases confirmed / expired so far.
-    pub leases_confirmed: u64,
-    /// Leases that ended by expiry.
-    pub leases_expired: u64,
-    /// "wrench received → datagram sent" latency (ns).
-    pub latency_ns: LatencySummary,
-}
-
-impl PublishStats {
-    fn build(shared: &Shared) -> PublishStats {
-        let c = shared.control.lock().map(|c| c.clone()).unwrap_or_default();
-        let latency_ns = shared
-            .hist
-            .lock()
-            .map(|h| LatencySummary::of(&h))
-            .unwrap_or_default();
-        let mut rejected = BTreeMap::new();
-        for r in NakReason::ALL {
-            rejected.insert(r.name(), c.rejected_of(r));
-        }
-        rejected.insert("unknown", c.rejected[NakReason::ALL.len()]);
-        let mut malformed = BTreeMap::new();
-        for m in MalformedKind::ALL {
-            malformed.insert(m.name(), c.malformed_of(m));
-        }
-        let control = BTreeMap::from([
-            ("subscribe", c.requests[0]),
-            ("renew", c.requests[1]),
-            ("unsubscribe", c.requests[2]),
-            ("status", c.requests[3]),
-        ]);
-        let replies = BTreeMap::from([
-            ("ack", c.acks),
-            ("nak", c.naks),
-            ("status", c.status_replies),
-        ]);
-        let g = |a: &AtomicU64| a.load(Relaxed);
-        PublishStats {
-            subscribers: g(&shared.subscribers),
-            pending: g(&shared.pending),
-            max_subscribers: g(&shared.max_subscribers),
-            static_destinations: g(&shared.statics),
-            samples: g(&shared.samples),
-            sent_datagrams: g(&shared.sent),
-            sent_bytes: g(&shared.sent_bytes),
-            send_errors: g(&shared.send_errors),
-            recv_errors: g(&shared.recv_errors),
-            control_datagrams: c.datagrams,
-            control,
-            replies,
-            rejected,
-            malformed,
-            amplification_guard: c.amplification_guard,
-            nak_rate_limited: c.nak_rate_limited,
-            leases_confirmed: c.confirmed,
-            leases_expired: c.expired,
-            latency_ns,
-        }
+    rejected.insert("unknown".to_owned(), c.rejected[NakReason::ALL.len()]);
+    let mut malformed = BTreeMap::new();
+    for m in MalformedKind::ALL {
+        malformed.insert(m.name().to_owned(), c.malformed_of(m));
+    }
+    let named = |pairs: &[(&str, u64)]| -> BTreeMap<String, u64> {
+        pairs.iter().map(|&(k, v)| (k.to_owned(), v)).collect()
+    };
+    let control = named(&[
+        ("subscribe", c.requests[0]),
+        ("renew", c.requests[1]),
+        ("unsubscribe", c.requests[2]),
+        ("status", c.requests[3]),
+    ]);
+    let replies = named(&[
+        ("ack", c.acks),
+        ("nak", c.naks),
+        ("status", c.status_replies),
+    ]);
+    let g = |a: &AtomicU64| a.load(Relaxed);
+    PublishStats {
+        subscribers: g(&shared.subscribers),
+        pending: g(&shared.pending),
+        max_subscribers: g(&shared.max_subscribers),
+        static_destinations: g(&shared.statics),
+        samples: g(&shared.samples),
+        sent_datagrams: g(&shared.sent),
+        sent_bytes: g(&shared.sent_bytes),
+        send_errors: g(&shared.send_errors),
+        recv_errors: g(&shared.recv_errors),
+        control_datagrams: c.datagrams,
+        control,
+        replies,
+        rejected,
+        malformed,
+        amplification_guard: c.amplification_guard,
+        nak_rate_limited: c.nak_rate_limited,
+        leases_confirmed: c.confirmed,
+        leases_expired: c.expired,
+        latency_ns,
     }
 }
 
@@ -238,13 +163,24 @@ impl PublishNotifier {
     }
 }
 
+/// Reads the publisher's figures from any thread.
+#[derive(Clone, Debug)]
+pub struct StatsReader(Arc<Shared>);
+
+impl StatsReader {
+    /// The figures now.
+    pub fn stats(&self) -> PublishStats {
+        build_stats(&self.0)
+    }
+}
+
 /// The running publisher.
 #[derive(Debug)]
 pub struct PublisherHandle {
     local_addr: SocketAddr,
     shared: Arc<Shared>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<JoinHandle<()>>,
+    thread: Option<JoinHandle<crate::threads::Ended>>,
 }
 
 impl PublisherHandle {
@@ -254,36 +190,49 @@ impl PublisherHandle {
     }
     /// A snapshot of the figures.
     pub fn stats(&self) -> PublishStats {
-        PublishStats::build(&self.shared)
+        build_stats(&self.shared)
     }
-    /// A copy of the latency histogram (ns), for exact percentiles in benchmarks.
-    pub fn latency_histogram(&self) -> Option<Histogram<u64>> {
-        self.shared.hist.lock().ok().map(|h| h.clone())
+    /// A reader of the figures for another thread (the daemon's telemetry thread).
+    pub fn stats_reader(&self) -> StatsReader {
+        StatsReader(self.shared.clone())
     }
     /// A handle the producer can use to wake the publisher after each push.
     pub fn notifier(&self) -> PublishNotifier {
         PublishNotifier(self.shared.clone())
     }
     /// Stops the thread after a last drain of the ring and returns the final figures.
-    pub fn shutdown(mut self) -> PublishStats {
-        self.stop_and_join();
-        self.stats()
+    pub fn shutdown(self) -> PublishStats {
+        self.finish().0
     }
-    fn stop_and_join(&mut self) {
+    /// True when the publisher thread has ended (before shutdown: it failed).
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_some_and(JoinHandle::is_finished)
+    }
+    /// As [`PublisherHandle::shutdown`], plus why the thread failed if it did.
+    pub fn finish(mut self) -> (PublishStats, Option<String>) {
+        let failure = self.stop_and_join();
+        (self.stats(), failure)
+    }
+    fn stop_and_join(&mut self) -> Option<String> {
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+        match self.thread.take()?.join() {
+            Ok(Ok(())) => None,
+            Ok(Err(why)) => Some(format!("thread contactd-publish failed: {why}")),
+            Err(_) => Some("thread contactd-publish panicked".to_owned()),
         }
     }
 }
 
 impl Drop for PublisherHandle {
     fn drop(&mut self) {
-        self.stop_and_join();
+        let _ = self.stop_and_join();
     }
 }
+
+/// What the publisher calls to answer a STATUS query.
+pub type StatusFn = Arc<dyn Fn() -> Snapshot + Send + Sync>;
 
 /// Namespace of [`Publisher::spawn`].
 #[derive(Debug)]
@@ -399,7 +348,7 @@ fn random_key() -> [u64; 2] {
 
 fn sock_err(what: impl Into<String>) -> impl FnOnce(io::Error) -> PublishError {
     let what = what.into();
-    move |source| PublishError::Socket { what, source }
+    move |error| PublishError::Socket { what, error }
 }
 
 /// One static destination, resolved.
@@ -458,8 +407,8 @@ fn static_socket(i: usize, d: &StaticDestination, dscp: u8) -> Result<StdUdpSock
 impl Publisher {
     /// Validates `cfg`, binds the socket (errors come back here, not from the thread), and
     /// starts the `contactd-publish` thread draining `rx`. `phases` are the model's phase
-    /// names (sent in ACKs and in JSON samples); `status` renders the daemon's status JSON
-    /// for STATUS queries (the publisher adds its own figures under `"publisher"` if absent).
+    /// names (sent in ACKs and in JSON samples); `status` takes the daemon's telemetry
+    /// snapshot for STATUS queries (the publisher adds its own figures as `publisher`).
     ///
     /// # Errors
     /// [`PublishError`] for an invalid config, a bind or socket-option failure, or a thread
@@ -468,18 +417,19 @@ impl Publisher {
         cfg: &PublishConfig,
         phases: Vec<String>,
         rx: rtrb::Consumer<ClassifiedSample>,
-        status: Arc<dyn Fn() -> serde_json::Value + Send + Sync>,
+        status: StatusFn,
     ) -> Result<PublisherHandle, PublishError> {
         use socket2::{Domain, Protocol, Socket, Type};
-        cfg.validate()?;
+        let table = cfg.table_config();
+        let cfg = cfg.section();
         let domain = if cfg.listen.is_ipv4() {
             Domain::IPV4
         } else {
             Domain::IPV6
         };
-        let bind_err = |source| PublishError::Bind {
+        let bind_err = |error| PublishError::Bind {
             addr: cfg.listen,
-            source,
+            error,
         };
         let s = Socket::new(domain, Type::DGRAM, Some(Protocol::UDP)).map_err(bind_err)?;
         if cfg.dscp != 0 && cfg.listen.is_ipv4() {
@@ -535,7 +485,7 @@ impl Publisher {
                 allow: cfg.allow.clone(),
                 nak_rate_per_s: cfg.nak_rate_per_s,
             },
-            cfg.table_config(),
+            table,
             phases.clone(),
             random_key(),
         );
@@ -560,12 +510,11 @@ impl Publisher {
             json: Vec::with_capacity(2048),
             lat: Vec::with_capacity(4096),
         };
-        let thread = std::thread::Builder::new()
-            .name("contactd-publish".into())
-            .spawn(move || {
-                runtime.block_on(task.run(std_sock, stop_rx, drain));
-            })
-            .map_err(PublishError::Thread)?;
+        let thread = crate::threads::spawn_named("contactd-publish", move || {
+            runtime.block_on(task.run(std_sock, stop_rx, drain));
+            Ok(())
+        })
+        .map_err(PublishError::Thread)?;
         Ok(PublisherHandle {
             local_addr,
             shared,
@@ -580,7 +529,7 @@ struct Task {
     control: Control,
     phases: Vec<String>,
     rx: rtrb::Consumer<ClassifiedSample>,
-    status: Arc<dyn Fn() -> serde_json::Value + Send + Sync>,
+    status: StatusFn,
     statics: Vec<Static>,
     shared: Arc<Shared>,
     bin: Bins,
@@ -699,17 +648,11 @@ impl Task {
                 request_id,
                 request_len,
             } => {
-                let mut v = (self.status)();
-                if let Some(obj) = v.as_object_mut()
-                    && !obj.contains_key("publisher")
-                {
-                    let stats = PublishStats::build(&self.shared);
-                    obj.insert(
-                        "publisher".into(),
-                        serde_json::to_value(stats).unwrap_or_default(),
-                    );
-                }
-                let json = serde_json::to_vec(&v).unwrap_or_default();
+                let mut snapshot = (self.status)();
+                snapshot.publisher = Some(build_stats(&self.shared));
+                // Plain numbers, strings and maps always serialise; an empty reply would only
+                // stand for an impossible error.
+                let json = serde_json::to_vec(&snapshot).unwrap_or_default();
                 let answer =
                     self.control
                         .status_reply(t, request_id, request_len, &json, status_out);

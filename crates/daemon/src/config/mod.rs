@@ -1,139 +1,158 @@
 //! The daemon's configuration: `config/contactd.toml` parsed into raw structs with
-//! `deny_unknown_fields`, then validated into typed values.
+//! `deny_unknown_fields` ([`RawConfig`], every key optional), then validated once into a
+//! [`Config`] that cannot be changed afterwards.
 //!
-//! Contract: [`Config::from_toml_str`] and [`Config::load`] never panic. Every error says where:
-//! a TOML syntax or type error gives file, line and column and the parser's message (an unknown
-//! key is named there); a value out of range gives the dotted key, the value and the valid
-//! range ([`ConfigError::Invalid`]). Every key has a default, so an empty file is a valid
-//! configuration. The `[publish]` section is the publisher's own
-//! [`PublishConfig`](crate::publish::PublishConfig), validated by it.
+//! Contract: [`Config::from_toml_str`], [`Config::load`] and [`Config::from_raw`] never panic.
+//! Every error says where: a TOML syntax or type error gives file, line and column and the
+//! parser's message (an unknown key is named there); a value out of range gives the dotted key,
+//! the value and the valid range ([`ConfigError::Invalid`]), for `[publish]` as for every other
+//! section. Every key has a default, so an empty file is a valid configuration. Command-line
+//! overrides are applied to a [`RawConfig`] before validation, so each rule is checked once, in
+//! one place ([`Config::from_raw`]), however the values arrived. [`Config::to_toml`] writes the
+//! effective configuration with every key explicit (what a recording attaches).
+
+mod error;
+pub mod publish;
 
 use std::net::{IpAddr, SocketAddr};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-use crate::publish::PublishConfig;
-
-/// Why a configuration was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("config {path}: cannot read: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// TOML syntax error, wrong type or unknown key.
-    #[error("config {path}:{line}:{column}: {message}")]
-    Parse {
-        /// The file (or `<string>`).
-        path: String,
-        /// 1-based line of the offending text.
-        line: usize,
-        /// 1-based column of the offending text.
-        column: usize,
-        /// The parser's message (names an unknown key and lists the expected ones).
-        message: String,
-    },
-    /// A value outside its valid range.
-    #[error("config key `{key}` = {value}: {expected}")]
-    Invalid {
-        /// Dotted key, e.g. `fri.watchdog_cycles`.
-        key: String,
-        /// The value as written.
-        value: String,
-        /// The valid range or form.
-        expected: String,
-    },
-    /// The `[publish]` section was refused by the publisher.
-    #[error("config [publish]: {0}")]
-    Publish(String),
-}
-
-fn invalid(key: &str, value: impl std::fmt::Display, expected: &str) -> ConfigError {
-    ConfigError::Invalid {
-        key: key.to_owned(),
-        value: value.to_string(),
-        expected: expected.to_owned(),
-    }
-}
+pub use error::ConfigError;
+use error::invalid;
+pub use publish::{PublishConfig, RawPublish, StaticDestination};
 
 // ---------------------------------------------------------------------------------------------
 // Raw (serde) shapes: exactly the file's keys.
 
-#[derive(Debug, Default, Deserialize)]
+/// The file's shape: every key optional (absent = its default). Build one with
+/// [`RawConfig::from_toml_str`] or [`RawConfig::default`], change what the command line
+/// overrides, then validate it with [`Config::from_raw`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawConfig {
+pub struct RawConfig {
+    /// `[fri]`.
     #[serde(default)]
-    fri: RawFri,
+    pub fri: RawFri,
+    /// `[rt]`.
     #[serde(default)]
-    rt: RawRt,
+    pub rt: RawRt,
+    /// `[classifier]`.
     #[serde(default)]
-    classifier: RawClassifier,
+    pub classifier: RawClassifier,
+    /// `[prior]`.
     #[serde(default)]
-    prior: RawPrior,
+    pub prior: RawPrior,
+    /// `[publish]`.
     #[serde(default)]
-    publish: PublishConfig,
+    pub publish: RawPublish,
+    /// `[record]`.
     #[serde(default)]
-    record: RawRecord,
+    pub record: RawRecord,
+    /// `[telemetry]`.
     #[serde(default)]
-    telemetry: RawTelemetry,
+    pub telemetry: RawTelemetry,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[fri]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawFri {
-    listen: Option<String>,
-    allow: Option<Vec<String>>,
-    recv_timeout_ms: Option<i64>,
-    watchdog_cycles: Option<i64>,
-    truth_phase_slot: Option<i64>,
-    cmd_flags: Option<i64>,
-    dscp: Option<i64>,
-    priority: Option<i64>,
-    recv_buffer_bytes: Option<i64>,
+pub struct RawFri {
+    /// `fri.listen`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub listen: Option<String>,
+    /// `fri.allow`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub allow: Option<Vec<String>>,
+    /// `fri.recv_timeout_ms`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recv_timeout_ms: Option<i64>,
+    /// `fri.watchdog_cycles`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub watchdog_cycles: Option<i64>,
+    /// `fri.truth_phase_slot`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth_phase_slot: Option<i64>,
+    /// `fri.cmd_flags`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cmd_flags: Option<i64>,
+    /// `fri.dscp`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dscp: Option<i64>,
+    /// `fri.priority`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub priority: Option<i64>,
+    /// `fri.recv_buffer_bytes`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recv_buffer_bytes: Option<i64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[rt]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawRt {
-    sched_fifo_priority: Option<i64>,
-    cpu: Option<i64>,
-    mlockall: Option<bool>,
-    ring_capacity: Option<i64>,
+pub struct RawRt {
+    /// `rt.sched_fifo_priority`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sched_fifo_priority: Option<i64>,
+    /// `rt.cpu`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<i64>,
+    /// `rt.mlockall`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mlockall: Option<bool>,
+    /// `rt.ring_capacity`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ring_capacity: Option<i64>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[classifier]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawClassifier {
-    model: Option<PathBuf>,
+pub struct RawClassifier {
+    /// `classifier.model`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<PathBuf>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[prior]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawPrior {
-    model: Option<PathBuf>,
-    material: Option<String>,
+pub struct RawPrior {
+    /// `prior.model`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<PathBuf>,
+    /// `prior.material`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[record]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawRecord {
-    path: Option<PathBuf>,
-    flush_interval_ms: Option<i64>,
-    attach_config: Option<bool>,
-    attach_model: Option<bool>,
+pub struct RawRecord {
+    /// `record.path`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathBuf>,
+    /// `record.flush_interval_ms`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flush_interval_ms: Option<i64>,
+    /// `record.attach_config`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub attach_config: Option<bool>,
+    /// `record.attach_model`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub attach_model: Option<bool>,
 }
 
-#[derive(Debug, Default, Deserialize)]
+/// `[telemetry]` as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawTelemetry {
-    status_interval_s: Option<f64>,
+pub struct RawTelemetry {
+    /// `telemetry.status_interval_s`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub status_interval_s: Option<f64>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -212,25 +231,49 @@ pub struct TelemetryConfig {
     pub status_interval: Option<Duration>,
 }
 
-/// The whole validated configuration (`Default` = every key at its default).
-#[derive(Clone, Debug, Default)]
+/// The whole validated configuration (`Default` = every key at its default). Only
+/// [`Config::from_raw`] (and the loaders built on it) make one, and it cannot be changed
+/// afterwards: read it through its section getters.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Config {
+    pub(crate) fri: FriConfig,
+    pub(crate) rt: RtConfig,
+    pub(crate) classifier: ClassifierConfig,
+    pub(crate) prior: PriorConfig,
+    pub(crate) publish: PublishConfig,
+    pub(crate) record: RecordConfig,
+    pub(crate) telemetry: TelemetryConfig,
+}
+
+impl Config {
     /// `[fri]`.
-    pub fri: FriConfig,
+    pub fn fri(&self) -> &FriConfig {
+        &self.fri
+    }
     /// `[rt]`.
-    pub rt: RtConfig,
+    pub fn rt(&self) -> &RtConfig {
+        &self.rt
+    }
     /// `[classifier]`.
-    pub classifier: ClassifierConfig,
+    pub fn classifier(&self) -> &ClassifierConfig {
+        &self.classifier
+    }
     /// `[prior]`.
-    pub prior: PriorConfig,
+    pub fn prior(&self) -> &PriorConfig {
+        &self.prior
+    }
     /// `[publish]` (the publisher's own section).
-    pub publish: PublishConfig,
+    pub fn publish(&self) -> &PublishConfig {
+        &self.publish
+    }
     /// `[record]`.
-    pub record: RecordConfig,
+    pub fn record(&self) -> &RecordConfig {
+        &self.record
+    }
     /// `[telemetry]`.
-    pub telemetry: TelemetryConfig,
-    /// The TOML text this came from (attached to recordings); `None` when built in code.
-    pub source_text: Option<String>,
+    pub fn telemetry(&self) -> &TelemetryConfig {
+        &self.telemetry
+    }
 }
 
 impl Default for FriConfig {
@@ -289,24 +332,25 @@ const DEFAULT_RING_CAPACITY: i64 = 8192;
 const DEFAULT_FLUSH_MS: i64 = 250;
 const DEFAULT_STATUS_S: f64 = 10.0;
 
-impl Config {
-    /// Overrides `publish.listen` (the `--publish-listen` flag).
-    pub fn set_publish_listen(&mut self, addr: SocketAddr) {
-        self.publish.listen = addr;
-    }
-
-    /// Reads and validates a config file.
-    pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+impl RawConfig {
+    /// Reads a config file (not validated yet).
+    ///
+    /// # Errors
+    /// [`ConfigError::Io`] or [`ConfigError::Parse`].
+    pub fn load(path: &Path) -> Result<RawConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })?;
-        Config::from_toml_str(&text, &path.display().to_string())
+        RawConfig::from_toml_str(&text, &path.display().to_string())
     }
 
-    /// Parses and validates TOML text; `origin` names it in errors.
-    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let raw: RawConfig = toml::from_str(text).map_err(|e| {
+    /// Parses TOML text (not validated yet); `origin` names it in errors.
+    ///
+    /// # Errors
+    /// [`ConfigError::Parse`] with line and column.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<RawConfig, ConfigError> {
+        toml::from_str(text).map_err(|e| {
             let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
             ConfigError::Parse {
                 path: origin.to_owned(),
@@ -314,10 +358,86 @@ impl Config {
                 column,
                 message: e.message().trim().to_owned(),
             }
-        })?;
-        let mut cfg = validate(raw)?;
-        cfg.source_text = Some(text.to_owned());
-        Ok(cfg)
+        })
+    }
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    ///
+    /// # Errors
+    /// As [`RawConfig::load`] and [`Config::from_raw`].
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        Config::from_raw(RawConfig::load(path)?)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    ///
+    /// # Errors
+    /// As [`RawConfig::from_toml_str`] and [`Config::from_raw`].
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        Config::from_raw(RawConfig::from_toml_str(text, origin)?)
+    }
+
+    /// Validates every key: the one place each rule lives.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the first bad key, its value and the valid range.
+    pub fn from_raw(raw: RawConfig) -> Result<Config, ConfigError> {
+        validate(raw)
+    }
+
+    /// The effective configuration with every key explicit: validating it again gives this
+    /// `Config` back.
+    pub fn to_raw(&self) -> RawConfig {
+        let f = &self.fri;
+        RawConfig {
+            fri: RawFri {
+                listen: Some(f.listen.to_string()),
+                allow: Some(f.allow.iter().map(IpAddr::to_string).collect()),
+                recv_timeout_ms: Some(f.recv_timeout.as_millis() as i64),
+                watchdog_cycles: Some(i64::from(f.watchdog_cycles)),
+                truth_phase_slot: Some(i64::from(f.truth_phase_slot)),
+                cmd_flags: Some(i64::from(f.cmd_flags)),
+                dscp: Some(i64::from(f.dscp)),
+                priority: Some(i64::from(f.priority)),
+                recv_buffer_bytes: Some(f.recv_buffer_bytes as i64),
+            },
+            rt: RawRt {
+                sched_fifo_priority: self.rt.sched_fifo_priority.map(i64::from),
+                cpu: self.rt.cpu.map(|c| c as i64),
+                mlockall: Some(self.rt.mlockall),
+                ring_capacity: Some(self.rt.ring_capacity as i64),
+            },
+            classifier: RawClassifier {
+                model: self.classifier.model.clone(),
+            },
+            prior: RawPrior {
+                model: self.prior.model.clone(),
+                material: self.prior.material.clone(),
+            },
+            publish: self.publish.section().clone(),
+            record: RawRecord {
+                path: self.record.path.clone(),
+                flush_interval_ms: Some(self.record.flush_interval.as_millis() as i64),
+                attach_config: Some(self.record.attach_config),
+                attach_model: Some(self.record.attach_model),
+            },
+            telemetry: RawTelemetry {
+                status_interval_s: Some(
+                    self.telemetry
+                        .status_interval
+                        .map_or(0.0, |d| d.as_secs_f64()),
+                ),
+            },
+        }
+    }
+
+    /// [`Config::to_raw`] as TOML text (what a recording attaches as `contactd.toml`).
+    pub fn to_toml(&self) -> String {
+        // Plain strings, numbers, booleans and arrays always serialise; an empty string would
+        // only stand for an impossible error.
+        toml::to_string(&self.to_raw()).unwrap_or_default()
     }
 }
 
@@ -474,11 +594,12 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             "expected a material name of the prior model, e.g. \"shore30\" (or omit the key)",
         ));
     }
+    // The one place this rule lives: the CLI's --prior-material arrives here too.
     if raw.prior.material.is_some() && raw.prior.model.is_none() {
         return Err(invalid(
             "prior.material",
             format!("{:?}", raw.prior.material.as_deref().unwrap_or("")),
-            "needs prior.model (the material is looked up in that model)",
+            "needs prior.model too (on the command line, --prior-material needs --prior): the material is looked up in that model",
         ));
     }
 
@@ -491,9 +612,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         ));
     }
 
-    raw.publish
-        .validate()
-        .map_err(|e| ConfigError::Publish(e.to_string()))?;
+    let publish = raw.publish.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -520,7 +639,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             model: raw.prior.model,
             material: raw.prior.material,
         },
-        publish: raw.publish,
+        publish,
         record: RecordConfig {
             path: rec.path,
             flush_interval: Duration::from_millis(flush_ms as u64),
@@ -530,7 +649,6 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         telemetry: TelemetryConfig {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
-        source_text: None,
     })
 }
 

@@ -1,17 +1,20 @@
-//! `[publish]`: the publisher's section of `config/contactd.toml`.
+//! `[publish]`: the publisher's section of `config/contactd.toml`, raw then validated like
+//! every other section.
 //!
-//! Every key has a default ([`PublishConfig::default`]); unknown keys are refused by serde
-//! (`deny_unknown_fields`); [`PublishConfig::validate`] checks ranges and names the key, the
-//! value and the valid range on error.
+//! Every key has a default ([`RawPublish::default`]); unknown keys are refused by serde
+//! (`deny_unknown_fields`); [`RawPublish::validate`] checks ranges and names the key, the value
+//! and the valid range on error ([`ConfigError::Invalid`]), and is the only way to get a
+//! [`PublishConfig`].
 
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
 
+use contactd_subscriber::protocol::Encoding;
 use ipnet::IpNet;
 use serde::{Deserialize, Serialize};
 
-use super::subscriptions::TableConfig;
-use contactd_subscriber::protocol::Encoding;
+use super::error::ConfigError;
+use crate::publish::subscriptions::TableConfig;
 
 /// Default control/data port of the publisher.
 pub const DEFAULT_PORT: u16 = 49950;
@@ -20,20 +23,8 @@ pub const MAX_DESTINATIONS: usize = 64;
 /// Shortest lease the daemon grants (a SUBSCRIBE asking for less gets this).
 pub const MIN_LEASE: Duration = Duration::from_millis(200);
 
-/// A refused `[publish]` value.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("{key} = {value}: {expected}")]
-pub struct ConfigError {
-    /// Full key path, e.g. `publish.max_subscribers`.
-    pub key: String,
-    /// The value found.
-    pub value: String,
-    /// The valid range or form.
-    pub expected: String,
-}
-
 fn err(key: impl Into<String>, value: impl std::fmt::Display, expected: &str) -> ConfigError {
-    ConfigError {
+    ConfigError::Invalid {
         key: key.into(),
         value: value.to_string(),
         expected: expected.to_owned(),
@@ -64,10 +55,11 @@ pub struct StaticDestination {
     pub multicast_loop: Option<bool>,
 }
 
-/// The `[publish]` section. See `docs/subscriber-protocol.md` for the protocol.
+/// The `[publish]` section as written (every key at its default when absent). See
+/// `docs/subscriber-protocol.md` for the protocol.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct PublishConfig {
+pub struct RawPublish {
     /// Address of the one UDP socket for control and data. Default `0.0.0.0:49950`.
     pub listen: SocketAddr,
     /// Lease granted when a SUBSCRIBE asks for the default, s (0.2..=300). Default 5.
@@ -99,9 +91,45 @@ pub struct PublishConfig {
     pub destinations: Vec<StaticDestination>,
 }
 
-impl Default for PublishConfig {
+/// A validated `[publish]` section: only [`RawPublish::validate`] makes one (the default is
+/// the valid default section), and it cannot be changed afterwards (read its values through
+/// [`PublishConfig::section`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PublishConfig {
+    section: RawPublish,
+}
+
+impl PublishConfig {
+    /// The validated values.
+    pub fn section(&self) -> &RawPublish {
+        &self.section
+    }
+
+    /// The control/data address (`publish.listen`).
+    pub fn listen(&self) -> SocketAddr {
+        self.section.listen
+    }
+
+    /// The lease-table limits these keys describe.
+    pub fn table_config(&self) -> TableConfig {
+        let c = &self.section;
+        let lease = Duration::from_secs_f64(c.lease_s);
+        TableConfig {
+            capacity: c.max_subscribers,
+            default_lease: lease,
+            min_lease: MIN_LEASE.min(lease),
+            max_lease: Duration::from_secs_f64(c.max_lease_s).max(lease),
+            pending_timeout: Duration::from_secs_f64(c.pending_timeout_s),
+            default_decimation: c.decimation,
+            max_decimation: c.max_decimation,
+            default_encoding: c.encoding,
+        }
+    }
+}
+
+impl Default for RawPublish {
     fn default() -> Self {
-        PublishConfig {
+        RawPublish {
             listen: SocketAddr::from(([0, 0, 0, 0], DEFAULT_PORT)),
             lease_s: 5.0,
             max_lease_s: 60.0,
@@ -136,12 +164,17 @@ fn secs(key: &str, v: f64, lo: f64, hi: f64, range: &str) -> Result<Duration, Co
     }
 }
 
-impl PublishConfig {
-    /// Checks every key.
+impl RawPublish {
+    /// Checks every key and returns the validated section.
     ///
     /// # Errors
     /// The first bad key, with its value and the valid range.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(self) -> Result<PublishConfig, ConfigError> {
+        self.check()?;
+        Ok(PublishConfig { section: self })
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
         secs(
             "publish.lease_s",
             self.lease_s,
@@ -290,38 +323,24 @@ impl PublishConfig {
         }
         Ok(())
     }
-
-    /// The lease-table limits these keys describe (call after [`PublishConfig::validate`]).
-    pub fn table_config(&self) -> TableConfig {
-        let lease = Duration::from_secs_f64(self.lease_s.clamp(0.2, 300.0));
-        TableConfig {
-            capacity: self.max_subscribers.clamp(1, 1024),
-            default_lease: lease,
-            min_lease: MIN_LEASE.min(lease),
-            max_lease: Duration::from_secs_f64(self.max_lease_s.clamp(0.2, 3600.0)).max(lease),
-            pending_timeout: Duration::from_secs_f64(self.pending_timeout_s.clamp(0.05, 60.0)),
-            default_decimation: self.decimation.max(1),
-            max_decimation: self.max_decimation.max(1),
-            default_encoding: self.encoding,
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn parse(s: &str) -> Result<PublishConfig, String> {
-        toml::from_str::<PublishConfig>(s).map_err(|e| e.to_string())
+    fn parse(s: &str) -> Result<RawPublish, String> {
+        toml::from_str::<RawPublish>(s).map_err(|e| e.to_string())
     }
 
     #[test]
     fn defaults_are_valid_and_documented_values() {
-        let c = PublishConfig::default();
-        c.validate().unwrap();
+        let c = RawPublish::default();
         assert_eq!(c.listen.port(), 49950);
-        assert_eq!(c.table_config().default_lease, Duration::from_secs(5));
         assert_eq!(parse("").unwrap(), c);
+        let v = c.validate().unwrap();
+        assert_eq!(v, PublishConfig::default());
+        assert_eq!(v.table_config().default_lease, Duration::from_secs(5));
     }
 
     #[test]
@@ -354,66 +373,66 @@ mod tests {
             "#,
         )
         .unwrap();
-        c.validate().unwrap();
         assert_eq!(c.destinations.len(), 3);
         assert_eq!(c.encoding, Encoding::Json);
         assert_eq!(c.destinations[2].encoding, Some(Encoding::BinaryPrior));
+        c.validate().unwrap();
     }
 
     #[test]
     fn errors_name_key_value_and_range() {
-        let cases: Vec<(PublishConfig, &str)> = vec![
+        let cases: Vec<(RawPublish, &str)> = vec![
             (
-                PublishConfig {
+                RawPublish {
                     max_subscribers: 0,
                     ..Default::default()
                 },
                 "publish.max_subscribers = 0: expected an integer in 1..=1024",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     lease_s: 0.0,
                     ..Default::default()
                 },
                 "publish.lease_s = 0: expected seconds in 0.2..=300",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     lease_s: f64::NAN,
                     ..Default::default()
                 },
                 "publish.lease_s = NaN",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     max_lease_s: 1.0,
                     ..Default::default()
                 },
                 "publish.max_lease_s = 1",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     decimation: 0,
                     ..Default::default()
                 },
                 "publish.decimation = 0: expected an integer in 1..=10000",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     drain_interval_us: 5000,
                     ..Default::default()
                 },
                 "publish.drain_interval_us = 5000",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     dscp: 64,
                     ..Default::default()
                 },
                 "publish.dscp = 64",
             ),
             (
-                PublishConfig {
+                RawPublish {
                     nak_rate_per_s: 1_000_000,
                     ..Default::default()
                 },
@@ -422,7 +441,11 @@ mod tests {
         ];
         for (c, want) in cases {
             let e = c.validate().unwrap_err().to_string();
-            assert!(e.starts_with(want), "{e} does not start with {want}");
+            let want = want.replacen(" = ", "` = ", 1);
+            assert!(
+                e.starts_with(&format!("config key `{want}")),
+                "{e} does not start with {want}"
+            );
         }
         let dest = |addr: &str| StaticDestination {
             addr: addr.parse().unwrap(),
@@ -432,7 +455,7 @@ mod tests {
             multicast_interface: None,
             multicast_loop: None,
         };
-        let with = |d: StaticDestination| PublishConfig {
+        let with = |d: StaticDestination| RawPublish {
             destinations: vec![d],
             ..Default::default()
         };
@@ -442,11 +465,11 @@ mod tests {
         })
         .validate()
         .unwrap_err();
-        assert_eq!(e.key, "publish.destinations[0].multicast_ttl");
+        assert_eq!(e.key(), Some("publish.destinations[0].multicast_ttl"));
         let e = with(dest("[::1]:5000")).validate().unwrap_err();
-        assert_eq!(e.key, "publish.destinations[0].addr");
+        assert_eq!(e.key(), Some("publish.destinations[0].addr"));
         let e = with(dest("127.0.0.1:0")).validate().unwrap_err();
-        assert_eq!(e.key, "publish.destinations[0].addr");
+        assert_eq!(e.key(), Some("publish.destinations[0].addr"));
         let e = with(StaticDestination {
             multicast_ttl: Some(256),
             ..dest("239.1.1.1:5000")
@@ -460,6 +483,6 @@ mod tests {
         })
         .validate()
         .unwrap_err();
-        assert_eq!(e.key, "publish.destinations[0].decimation");
+        assert_eq!(e.key(), Some("publish.destinations[0].decimation"));
     }
 }
