@@ -17,18 +17,20 @@
 //!
 //! The model (equations and parameters) is described in `docs/notes/sim.md`.
 
+mod error;
 pub mod kinematics;
+mod material;
 mod model;
 pub mod params;
 mod sensor;
-
-use std::fmt;
-use std::str::FromStr;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use contactd_recording::{DEFAULT_PHASE_NAMES, Run, RunMeta};
+
+pub use error::SimError;
+pub use material::Material;
 
 /// Crate version, recorded in every run's `source`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -39,50 +41,6 @@ pub const PHYSICS_HZ: f64 = 2000.0;
 pub const RATE_RANGE: (f64, f64) = (100.0, 1000.0);
 /// Valid requested durations (s).
 pub const DURATION_RANGE: (f64, f64) = (20.0, 3600.0);
-
-/// Peg material.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Material {
-    /// Silicone rubber, 30 Shore A (E ≈ 1.14 MPa).
-    Shore30,
-    /// Silicone rubber, 6 Shore A (E ≈ 0.30 MPa).
-    Shore6,
-}
-
-impl Material {
-    /// Shore A hardness.
-    pub fn shore_a(self) -> f64 {
-        match self {
-            Material::Shore30 => 30.0,
-            Material::Shore6 => 6.0,
-        }
-    }
-
-    /// Name as used in file names and metadata.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Material::Shore30 => "shore30",
-            Material::Shore6 => "shore6",
-        }
-    }
-}
-
-impl fmt::Display for Material {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl FromStr for Material {
-    type Err = SimError;
-    fn from_str(s: &str) -> Result<Self, SimError> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "shore30" | "30" => Ok(Material::Shore30),
-            "shore6" | "6" => Ok(Material::Shore6),
-            _ => Err(SimError::UnknownMaterial(s.to_string())),
-        }
-    }
-}
 
 /// What to simulate.
 #[derive(Clone, Debug, PartialEq)]
@@ -126,27 +84,6 @@ impl SimConfig {
         }
         Ok(())
     }
-}
-
-/// Simulator errors.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum SimError {
-    #[error("invalid sim config: {key} = {value} (valid range {range})")]
-    InvalidConfig {
-        key: &'static str,
-        value: f64,
-        range: &'static str,
-    },
-    #[error("unknown material {0:?} (valid: shore30, shore6)")]
-    UnknownMaterial(String),
-    #[error("simulation of seed {seed} did not complete the program ({reason}) at t = {t_s:.2} s")]
-    ProgramIncomplete {
-        seed: u64,
-        reason: &'static str,
-        t_s: f64,
-    },
-    #[error("simulation of seed {seed} became non-finite at t = {t_s:.3} s")]
-    NonFinite { seed: u64, t_s: f64 },
 }
 
 /// The simulated signals before packaging (no dependency on the recording crate's types).

@@ -4,7 +4,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 
-use crate::Material;
+use crate::material::Material;
 
 /// Peg radius (m).
 pub const PEG_RADIUS: f64 = 0.012;

@@ -519,3 +519,41 @@ fn binary_exits_non_zero_on_a_corrupt_csv_and_writes_nothing() {
     );
     no_output(&out_path);
 }
+
+// --- output files ----------------------------------------------------------------------------
+
+/// Reports are written to a temporary name and renamed over the old file (so a failed or
+/// interrupted run never leaves half a report): the file at the path is a new file, not the
+/// old one truncated and rewritten in place (which is what `std::fs::write` did).
+#[test]
+fn reports_replace_the_old_file_by_rename_not_in_place() {
+    use std::os::unix::fs::MetadataExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("fit.json");
+    contactd_recording::write_atomic(&out, b"an older report\n").expect("seed file");
+    let before = std::fs::metadata(&out).expect("metadata").ino();
+    let run = workspace_root().join("sim/runs/shore30/run_00.mcap");
+    contactd(&[
+        "fit",
+        "--input",
+        s(&run),
+        "--m",
+        "1",
+        "--covariance",
+        "diag",
+        "--json",
+        s(&out),
+    ])
+    .expect("contactd fit");
+    let after = std::fs::metadata(&out).expect("metadata").ino();
+    assert_ne!(before, after, "the report was rewritten in place");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("report")).expect("JSON");
+    assert!(v.is_object() || v.is_array(), "{v}");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("read_dir")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name() != "fit.json")
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+}

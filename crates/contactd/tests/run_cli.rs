@@ -1,5 +1,8 @@
 //! `contactd run` as a process: flags override the config, FRI is answered without a model,
 //! and SIGTERM finishes the recording cleanly (renamed from `.partial`, readable, complete).
+// Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
+// daemon's own code.
+#![allow(clippy::disallowed_methods)]
 
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};

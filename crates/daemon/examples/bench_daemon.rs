@@ -7,6 +7,9 @@
 //! Run with `scripts/bench_daemon.sh` (builds `contactd` and this example in release first).
 //! Usage: `bench_daemon [CYCLES] [SUBSCRIBERS]` (defaults 100000 and 8); `BENCH_RT=1` turns on
 //! SCHED_FIFO, pinning and mlockall for the daemon's FRI thread.
+// Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
+// daemon's own code.
+#![allow(clippy::disallowed_methods)]
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};

@@ -32,7 +32,7 @@ fn read(clock: libc::clockid_t) -> u64 {
 
 // libc's `clock_gettime` is a plain FFI call; the `libc` crate marks it `unsafe`. The workspace
 // denies `unsafe_code`, so the one call is isolated here with its justification.
-#[allow(unsafe_code)]
+#[allow(unsafe_code, clippy::disallowed_methods)]
 fn libc_clock_gettime(clock: libc::clockid_t, ts: &mut libc::timespec) -> libc::c_int {
     // SAFETY: `ts` is a valid, exclusive, properly aligned `timespec` for the duration of the
     // call, and `clock` is one of the two constants below, both supported by Linux.
@@ -116,6 +116,12 @@ impl Clock for ManualClock {
 #[allow(clippy::disallowed_methods)]
 pub fn instant() -> std::time::Instant {
     std::time::Instant::now()
+}
+
+/// Time since `t` (an [`instant`]), for the CLI's progress lines and waits.
+#[allow(clippy::disallowed_methods)]
+pub fn since(t: std::time::Instant) -> Duration {
+    t.elapsed()
 }
 
 #[cfg(test)]

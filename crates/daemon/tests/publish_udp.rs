@@ -2,6 +2,9 @@
 //! subscribe, both encodings, renew, expiry, unsubscribe, limits, allow-list, malformed input,
 //! floods, the amplification rule, decimation, static destinations, the status query and the
 //! behaviour prior's encodings (SAMPLE_PRIOR, the JSON `prior` object).
+// Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
+// daemon's own code.
+#![allow(clippy::disallowed_methods)]
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;

@@ -10,6 +10,9 @@
 //!
 //! Counts are per thread (both tests may run at once in this binary).
 #![allow(unsafe_code)]
+// Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
+// daemon's own code.
+#![allow(clippy::disallowed_methods)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -49,6 +49,10 @@ pub enum PriorError {
         /// What is wrong.
         problem: String,
     },
+    /// An output file could not be written (`contactd_recording::write_atomic`'s error names
+    /// the file and the step).
+    #[error("{0}")]
+    Write(contactd_recording::RecordingError),
     /// A file could not be read or written.
     #[error("{}: {op}: {source}", path.display())]
     Io {

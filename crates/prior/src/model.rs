@@ -437,31 +437,13 @@ impl PriorModel {
         })
     }
 
-    /// Writes the model: a uniquely named temporary file in the same folder, then an atomic
-    /// rename, so a reader never sees half a model and two writers never share a temporary.
+    /// Writes the model through `contactd_recording::write_atomic` (a temporary file in the
+    /// same folder, then a rename), so a reader never sees half a model.
     ///
     /// # Errors
     /// I/O errors naming the file.
     pub fn save(&self, path: &Path) -> Result<(), PriorError> {
-        use std::io::Write;
-        let io = |op, source| PriorError::Io {
-            path: path.to_path_buf(),
-            op,
-            source,
-        };
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let mut tmp = tempfile::Builder::new()
-            .prefix(".prior-")
-            .suffix(".json.partial")
-            .tempfile_in(dir)
-            .map_err(|e| io("create", e))?;
-        tmp.write_all(self.to_json().as_bytes())
-            .map_err(|e| io("write", e))?;
-        tmp.persist(path).map_err(|e| io("rename", e.error))?;
-        Ok(())
+        contactd_recording::write_atomic(path, self.to_json().as_bytes()).map_err(PriorError::Write)
     }
 
     /// The time input value for `tau` seconds since contact of a run lasting `duration_s`.

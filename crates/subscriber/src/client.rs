@@ -427,6 +427,9 @@ impl Subscriber {
         )
     }
 
+    // The one thread this crate starts: the lease renewer, in the subscriber's own process
+    // (scripts/tidy.py lists it as the exception below the daemon).
+    #[allow(clippy::disallowed_methods)]
     fn start_renewer(&mut self) -> Result<(), ClientError> {
         let (tx, rx) = mpsc::channel::<()>();
         let sock = self.sock.clone();

@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 /// Now, on the monotonic clock (deadlines only; nothing here is compared across machines).
+#[allow(clippy::disallowed_methods)]
 pub(crate) fn now() -> Instant {
     Instant::now()
 }

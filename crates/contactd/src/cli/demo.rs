@@ -173,7 +173,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Runs the demo and returns what it measured.
 pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
-    super::init_tracing_with_default("warn");
+    super::terminal::init_tracing_with_default("warn");
     if !(args.rate.is_finite() && (0.1..=100.0).contains(&args.rate)) {
         bail!("--rate {}: expected a speed factor in 0.1..=100", args.rate);
     }
@@ -324,7 +324,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                 break;
             }
         }
-        if em.is_finished() && last_rx.elapsed() > Duration::from_millis(300) {
+        if em.is_finished() && contactd_daemon::clock::since(last_rx) > Duration::from_millis(300) {
             break;
         }
     }

@@ -113,7 +113,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        contactd_recording::write_atomic(path, (text + "\n").as_bytes())?;
         println!("report written to {}", path.display());
     }
     Ok(())

@@ -8,7 +8,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, bail};
 use contactd_gmm::{CovarianceType, FitJob, GmmParams, fit_many};
@@ -147,7 +146,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             });
         }
     }
-    let start = Instant::now();
+    let start = contactd_daemon::clock::instant();
     let results = fit_many(&jobs, args.threads);
     // Scoring is part of the sweep (scikit-learn's side calls `score` too).
     let scored: Vec<anyhow::Result<(f64, usize, bool, f64)>> = results
@@ -155,17 +154,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .zip(&jobs)
         .map(|(r, j)| {
             let r = r?;
-            let t = Instant::now();
+            let t = contactd_daemon::clock::instant();
             let ll = r.model.mean_log_likelihood(j.data);
             Ok((
                 ll,
                 r.n_iter,
                 r.converged,
-                r.seconds + t.elapsed().as_secs_f64(),
+                r.seconds + contactd_daemon::clock::since(t).as_secs_f64(),
             ))
         })
         .collect();
-    let total_seconds = start.elapsed().as_secs_f64();
+    let total_seconds = contactd_daemon::clock::since(start).as_secs_f64();
 
     let mut sweep = Vec::new();
     let n_phases = phases.len();
@@ -220,12 +219,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     });
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        contactd_recording::write_atomic(path, (text + "\n").as_bytes())?;
     }
     Ok(())
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods)] // test fixtures, not outputs
 mod tests {
     use super::*;
 

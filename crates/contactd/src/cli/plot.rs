@@ -87,11 +87,98 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             plot::run::plot_run(&run, args.title, &args.output)?;
         }
         Kind::CsrVsM | Kind::Outputs | Kind::Confusion | Kind::ConfusionFiltered => {
-            plot::classifier::plot_kind(kind, &args)?;
+            classifier_figure(kind, &args)?;
         }
     }
     println!("{} -> {}", args.input.display(), args.output.display());
     Ok(())
+}
+
+/// The `contactd plot` arms for the classifier kinds: reads the inputs the flags name and
+/// hands plain values to `crate::plot::classifier`.
+///
+/// # Errors
+/// Missing `--model` where needed, unreadable inputs, drawing failures.
+fn classifier_figure(kind: Kind, args: &Args) -> anyhow::Result<()> {
+    use anyhow::anyhow;
+    use contactd_classifier::Model;
+    use contactd_classifier::train::TrainReport;
+    let read_json = |p: &Path| -> anyhow::Result<serde_json::Value> {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+    };
+    let is_json = args
+        .input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    match kind {
+        Kind::CsrVsM => {
+            let v = read_json(&args.input)?;
+            // A model file carries its training report in the provenance.
+            let rep = if v.get("format").is_some() {
+                v["provenance"]["report"].clone()
+            } else {
+                v
+            };
+            let report: TrainReport = serde_json::from_value(rep)
+                .with_context(|| format!("{}: not a training report", args.input.display()))?;
+            let paper = match &args.eval {
+                Some(e) => {
+                    let ev: contactd_classifier::eval::EvalReport =
+                        serde_json::from_value(read_json(e)?)
+                            .with_context(|| format!("{}: not an eval report", e.display()))?;
+                    ev.baselines
+                        .unwrap_or_default()
+                        .into_iter()
+                        .find(|r| !r.curve.is_empty())
+                        .map(|r| r.curve)
+                }
+                None => None,
+            };
+            plot::classifier::csr_vs_m(&report, paper.as_deref(), &args.output)
+        }
+        Kind::Outputs => {
+            let m = args
+                .model
+                .as_ref()
+                .ok_or_else(|| anyhow!("--kind outputs needs --model"))?;
+            let model = Model::load(m)?;
+            let run = contactd_recording::load_run(&args.input)
+                .with_context(|| format!("loading {}", args.input.display()))?;
+            plot::classifier::model_outputs(&model, &run, &args.output)
+        }
+        Kind::Confusion | Kind::ConfusionFiltered => {
+            let filtered = kind == Kind::ConfusionFiltered;
+            let ev: contactd_classifier::eval::EvalReport = if is_json {
+                serde_json::from_value(read_json(&args.input)?)
+                    .with_context(|| format!("{}: not an eval report", args.input.display()))?
+            } else {
+                let m = args
+                    .model
+                    .as_ref()
+                    .ok_or_else(|| anyhow!("--kind confusion on a run needs --model"))?;
+                let model = Model::load(m)?;
+                let run = contactd_recording::load_run(&args.input)
+                    .with_context(|| format!("loading {}", args.input.display()))?;
+                contactd_classifier::eval::evaluate(&model, std::slice::from_ref(&run), false)?
+            };
+            let conf = if filtered {
+                &ev.confusion_filtered
+            } else {
+                &ev.confusion
+            };
+            let title = args.title.clone().unwrap_or_else(|| {
+                format!(
+                    "confusion ({}): CSR {:.1} %",
+                    if filtered { "filtered" } else { "raw" },
+                    100.0 * conf.csr()
+                )
+            });
+            plot::classifier::confusion_heatmap(conf, &title, &args.output)
+        }
+        Kind::Run => Err(anyhow!("--kind run is not a classifier figure")),
+    }
 }
 
 #[cfg(test)]

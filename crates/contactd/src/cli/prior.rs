@@ -253,7 +253,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
             ema_span: a.ema_span,
         },
     };
-    let started = std::time::Instant::now();
+    let started = contactd_daemon::clock::instant();
     let (model, report) = train(&runs, &cfg).context("training the prior")?;
     println!(
         "trained on {} runs ({}), outputs: {}",
@@ -311,13 +311,12 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         .save(&a.out)
         .with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(p) = &a.report {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        contactd_recording::write_atomic(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
     println!(
         "wrote {} in {:.1} s",
         a.out.display(),
-        started.elapsed().as_secs_f64()
+        contactd_daemon::clock::since(started).as_secs_f64()
     );
     Ok(())
 }
@@ -343,8 +342,7 @@ fn run_eval(a: EvalArgs) -> anyhow::Result<()> {
     );
     print!("{}", report.table());
     if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        contactd_recording::write_atomic(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
         println!("wrote {}", p.display());
     }
     Ok(())

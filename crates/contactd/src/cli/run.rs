@@ -40,7 +40,7 @@ pub struct Args {
 
 /// Loads the config, applies the flags, runs until a signal, prints the summary.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    super::init_tracing();
+    super::terminal::init_tracing();
     let cfg = load_config(&args)?;
     let shutdown = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

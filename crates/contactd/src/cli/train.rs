@@ -176,7 +176,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(path) = &args.report {
         let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        contactd_recording::write_atomic(path, (text + "\n").as_bytes())?;
     }
     println!(
         "trained on {} runs ({}), phases {:?}",

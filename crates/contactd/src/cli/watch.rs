@@ -185,14 +185,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         )?;
     }
-    let start = Instant::now();
+    let start = contactd_daemon::clock::instant();
     let interval = Duration::from_millis(args.interval_ms);
     let mut last_print: Option<Instant> = None;
     let mut last_decision = NO_DECISION;
     let mut score = Score::default();
     let mut n = 0u64;
     loop {
-        if args.duration > 0.0 && start.elapsed().as_secs_f64() >= args.duration {
+        if args.duration > 0.0
+            && contactd_daemon::clock::since(start).as_secs_f64() >= args.duration
+        {
             break;
         }
         if args.count > 0 && n >= args.count {
@@ -207,10 +209,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     out.write_all(b"\n")?;
                     continue;
                 }
-                let due = last_print.is_none_or(|t| t.elapsed() >= interval);
+                let due = last_print.is_none_or(|t| contactd_daemon::clock::since(t) >= interval);
                 if due || s.decision_filtered != last_decision || s.flags != 0 {
                     writeln!(out, "{}", line(&s, &phases, &score))?;
-                    last_print = Some(Instant::now());
+                    last_print = Some(contactd_daemon::clock::instant());
                     last_decision = s.decision_filtered;
                 }
             }

@@ -196,7 +196,7 @@ fn main() -> Result<()> {
     if let Some(path) = &args.json {
         let value = serde_json::json!({ "report": report, "self_test_remote": remote_stats });
         let text = serde_json::to_string_pretty(&value)?;
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        contactd_recording::write_atomic(path, text.as_bytes())?;
     }
     if report.script.failed.is_some() {
         std::process::exit(2);
