@@ -9,13 +9,10 @@
 //! gap, an invalid wrench, a lost marker and a controller restart, pushing to both rings.
 //!
 //! Counts are per thread (both tests may run at once in this binary).
-#![allow(unsafe_code)]
 // Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
 // daemon's own code.
 #![allow(clippy::disallowed_methods)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::net::UdpSocket;
 use std::path::Path;
 use std::sync::Arc;
@@ -30,57 +27,8 @@ use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
 
-struct Counting;
-
-thread_local! {
-    // `const` init and no destructor: reading it never allocates or registers anything.
-    static COUNT_HERE: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if COUNT_HERE.with(Cell::get) {
-        ALLOCS.with(|a| a.set(a.get() + 1));
-    }
-}
-
-/// Runs `f` with counting on for this thread; returns the allocations it made.
-fn count_allocs(f: impl FnOnce()) -> u64 {
-    ALLOCS.with(|a| a.set(0));
-    COUNT_HERE.with(|c| c.set(true));
-    f();
-    COUNT_HERE.with(|c| c.set(false));
-    ALLOCS.with(Cell::get)
-}
-
-// SAFETY: every method forwards to `System` with the caller's arguments unchanged, so the
-// `GlobalAlloc` contract holds exactly as it does for `System`; counting touches only an
-// atomic and a const thread-local `Cell`, neither of which allocates.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged (see the impl comment).
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: forwarded unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: forwarded unchanged.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: contactd_test_support::CountingAllocator = contactd_test_support::CountingAllocator;
 
 fn msr(seq: u16, state: FriState) -> [u8; MSR_LEN] {
     let m = MsrRepr {
@@ -99,6 +47,7 @@ fn msr(seq: u16, state: FriState) -> [u8; MSR_LEN] {
 
 #[test]
 fn rt_loop_does_not_allocate_after_warm_up() {
+    contactd_test_support::assert_installed();
     let socket = FriSocket::bind(
         "127.0.0.1:0".parse().unwrap(),
         &SocketOptions {
@@ -195,7 +144,7 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     while telemetry.fri.session.accepted.load(Ordering::Relaxed) < 200 {
         rt.step();
     }
-    let allocs = count_allocs(|| {
+    let (_, counts) = contactd_test_support::count(|| {
         while !done.load(Ordering::Relaxed) {
             rt.step();
         }
@@ -205,8 +154,9 @@ fn rt_loop_does_not_allocate_after_warm_up() {
 
     let f = &telemetry.fri;
     assert_eq!(
-        allocs, 0,
-        "the FRI loop allocated {allocs} times after warm-up"
+        counts.total(),
+        0,
+        "the FRI loop used the heap after warm-up: {counts:?}"
     );
     // The counted stretch really exercised every path.
     assert_eq!(replies, f.replied.load(Ordering::Relaxed));
@@ -289,7 +239,7 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
         tx.push(*s).unwrap();
     }
     assert_eq!(l.drain(), 200);
-    let allocs = count_allocs(|| {
+    let (_, counts) = contactd_test_support::count(|| {
         for chunk in samples[200..].chunks(100) {
             for s in chunk {
                 let _ = tx.push(*s);
@@ -298,8 +248,9 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
         }
     });
     assert_eq!(
-        allocs, 0,
-        "the classifier thread allocated {allocs} times after warm-up"
+        counts.total(),
+        0,
+        "the classifier thread used the heap after warm-up: {counts:?}"
     );
     // The counted stretch really ran the prior through contact and past every special case.
     let mut out: Vec<ClassifiedSample> = Vec::new();

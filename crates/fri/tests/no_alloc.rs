@@ -3,10 +3,7 @@
 //!
 //! The only test in this binary; allocations are counted per thread (a thread-local switch), so
 //! the test harness's own threads cannot disturb the count.
-#![allow(unsafe_code)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::time::Duration;
 
@@ -14,63 +11,12 @@ use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, RECV_BUF_LEN, SocketOptions};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-fn note() {
-    // `try_with`: the allocator can run during thread teardown, after TLS is gone.
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = ALLOCS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-// SAFETY: every method forwards to `System` with the caller's arguments unchanged, so `System`'s
-// guarantees hold; the bookkeeping only touches const-initialised thread-locals (no allocation,
-// no re-entrancy into the allocator).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as our caller's (non-zero-size layout guaranteed by the caller).
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: as above.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: `ptr` was allocated by `System` through this allocator with `layout`.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` was allocated by `System` through this allocator with `layout`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    ALLOCS.with(|n| n.set(0));
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (r, ALLOCS.with(Cell::get))
-}
+static GLOBAL: contactd_test_support::CountingAllocator = contactd_test_support::CountingAllocator;
 
 #[test]
 fn cycle_path_allocates_nothing() {
-    // Self-check: the counter does see an allocation.
-    let (_, n) = counted(|| std::hint::black_box(vec![1u8; 16]));
-    assert!(n >= 1, "counting allocator must see a Vec");
+    contactd_test_support::assert_installed();
 
     let localhost = SocketAddr::from((Ipv4Addr::LOCALHOST, 0));
     let fri = FriSocket::bind(
@@ -136,12 +82,12 @@ fn cycle_path_allocates_nothing() {
     for i in 0..200 {
         cycle(i); // warm-up: lazy statics, socket paths
     }
-    let ((), allocs) = counted(|| {
+    let ((), counts) = contactd_test_support::count(|| {
         for i in 200..2200 {
             cycle(i);
         }
     });
-    assert_eq!(allocs, 0, "allocations in 2000 cycles");
+    assert_eq!(counts.allocations, 0, "allocations in 2000 cycles");
     assert!(events > 40, "events were exercised ({events})");
     assert!(replies > 1900);
     assert!(session.counters().duplicates >= 40);
