@@ -50,7 +50,9 @@ pub mod train;
 
 pub use error::{ClassifierError, ModelError};
 pub use features::FeatureSet;
-pub use model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
+pub use model::{
+    Confidence, Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance,
+};
 pub use online::{MARGIN_CAP, OnlineClassifier, Output, classify_run};
 
 /// Most phases a model can have (fixed-size per-sample outputs).

@@ -32,8 +32,12 @@ use std::path::Path;
 
 /// The `format` tag of a model file.
 pub const FORMAT: &str = "contactd-classifier-model";
-/// The model-file version this build writes and reads.
-pub const VERSION: u64 = 1;
+/// The model-file version this build writes. Version 2 added `confidence` (calibration and the
+/// novelty threshold) and the `context` feature set.
+pub const VERSION: u64 = 2;
+/// Versions this build reads (a version-1 file loads with no calibration and no novelty
+/// threshold).
+pub const READS: [u64; 2] = [1, 2];
 
 /// Covariance structure of the per-phase mixtures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -153,6 +157,29 @@ pub struct Provenance {
     pub report: Option<TrainReport>,
 }
 
+/// How far the model's outputs can be trusted: a temperature for the per-sample posteriors and
+/// the novelty threshold below which a sample is "unknown contact".
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Confidence {
+    /// The raw posteriors are `softmax((ll + ln prior) / raw_temperature)`; chosen on held-out
+    /// folds so that they are calibrated (1 = Bayes as fitted).
+    pub raw_temperature: f64,
+    /// A sample whose best phase log-likelihood (`Output::novelty`, standardised feature
+    /// units, nats) is below this is unlike every trained phase: `Output::unknown`. `None` =
+    /// never unknown (files written before version 2).
+    pub novelty_threshold: Option<f64>,
+}
+
+impl Default for Confidence {
+    fn default() -> Self {
+        Confidence {
+            raw_temperature: 1.0,
+            novelty_threshold: None,
+        }
+    }
+}
+
 /// Everything a model is made of; [`Model::from_parts`] validates it.
 #[derive(Clone, Debug)]
 pub struct ModelParts {
@@ -170,6 +197,8 @@ pub struct ModelParts {
     pub mixtures: Vec<Gmm>,
     /// Temporal filter.
     pub filter: FilterParams,
+    /// Calibration and novelty threshold.
+    pub confidence: Confidence,
     /// Provenance.
     pub provenance: Provenance,
 }
@@ -193,6 +222,8 @@ struct ModelFile {
     config: MixtureConfig,
     mixtures: Vec<serde_json::Value>,
     filter: FilterParams,
+    #[serde(default)]
+    confidence: Confidence,
     provenance: Provenance,
 }
 
@@ -247,7 +278,7 @@ impl Model {
         }
         match header.version {
             Some(v) => match v.as_u64() {
-                Some(VERSION) => {}
+                Some(v) if READS.contains(&v) => {}
                 Some(found) => return Err(ModelError::Version { found }),
                 None => {
                     return Err(ModelError::field(
@@ -296,6 +327,7 @@ impl Model {
             config: file.config,
             mixtures,
             filter: file.filter,
+            confidence: file.confidence,
             provenance: file.provenance,
         })
     }
@@ -319,6 +351,7 @@ impl Model {
             config: p.config,
             mixtures,
             filter: p.filter.clone(),
+            confidence: p.confidence.clone(),
             provenance: p.provenance.clone(),
         };
         serde_json::to_string_pretty(&file).unwrap_or_default()
@@ -373,7 +406,12 @@ impl Model {
     pub fn filter(&self) -> &FilterParams {
         &self.parts.filter
     }
-    /// Provenance.
+    /// Calibration and novelty threshold.
+    pub fn confidence(&self) -> &Confidence {
+        &self.parts.confidence
+    }
+
+    /// Where the model came from.
     pub fn provenance(&self) -> &Provenance {
         &self.parts.provenance
     }
@@ -414,6 +452,21 @@ fn check_phases(phases: &[String]) -> Result<(), ModelError> {
 fn validate(p: &ModelParts) -> Result<(), ModelError> {
     check_phases(&p.phases)?;
     let n = p.phases.len();
+    let t = p.confidence.raw_temperature;
+    if !(t.is_finite() && (0.01..=100.0).contains(&t)) {
+        return Err(ModelError::field(
+            "confidence.raw_temperature",
+            format!("{t} is outside [0.01, 100]"),
+        ));
+    }
+    if let Some(th) = p.confidence.novelty_threshold
+        && !th.is_finite()
+    {
+        return Err(ModelError::field(
+            "confidence.novelty_threshold",
+            format!("{th} is not finite"),
+        ));
+    }
     if !(p.sample_rate_hz.is_finite() && p.sample_rate_hz > 0.0 && p.sample_rate_hz <= 1e5) {
         return Err(ModelError::field(
             "sample_rate_hz",

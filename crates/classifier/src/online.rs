@@ -36,10 +36,16 @@ pub struct Output {
     /// Index of the maximum filtered posterior.
     pub decision_filtered: u8,
     /// `ln` posterior odds of the best against the second phase (log-likelihood difference for
-    /// equal priors), ≥ 0, capped at [`MARGIN_CAP`].
+    /// equal priors, divided by the model's raw temperature), ≥ 0, capped at [`MARGIN_CAP`].
     pub margin: f64,
     /// Same for the filtered posterior.
     pub margin_filtered: f64,
+    /// The best phase's log-likelihood (nats, standardised feature units): how much the
+    /// sample looks like anything the model was trained on.
+    pub novelty: f64,
+    /// `novelty` is below the model's novelty threshold: the wrench is unlike every trained
+    /// phase (a jam, a collision, a sensor fault). The decisions still name the nearest phase.
+    pub unknown: bool,
     /// False when the wrench was not finite (or no phase gave a finite likelihood); then the
     /// other fields are not meaningful and the state did not change.
     pub valid: bool,
@@ -52,6 +58,10 @@ pub struct OnlineClassifier {
     /// `None` only for a model that failed validation (then every output is invalid).
     scorer: Option<MultiScorer>,
     log_prior: [f64; MAX_PHASES],
+    /// `1 / Confidence::raw_temperature`.
+    inv_temperature: f64,
+    /// `Confidence::novelty_threshold`, `-inf` when the model has none.
+    novelty_threshold: f64,
     scaling: Scaling,
     tare: Tare,
     filter: ForwardFilter,
@@ -79,6 +89,11 @@ impl OnlineClassifier {
             n,
             scorer: crate::bank::multi_scorer(&model.mixtures()[..n]),
             log_prior,
+            inv_temperature: 1.0 / model.confidence().raw_temperature,
+            novelty_threshold: model
+                .confidence()
+                .novelty_threshold
+                .unwrap_or(f64::NEG_INFINITY),
             scaling: model.scaling().clone(),
             tare: Tare::new(model.scaling().tare_s, model.sample_rate_hz()),
             filter: ForwardFilter::new(model.filter()),
@@ -176,7 +191,7 @@ impl OnlineClassifier {
         }
         let mut arg = [f64::NEG_INFINITY; 2 * MAX_PHASES];
         for k in 0..n {
-            arg[k] = lp[k] - max;
+            arg[k] = (lp[k] - max) * self.inv_temperature;
             arg[n + k] = self.filter.emission_exponent(ll[k], max_ll);
         }
         let mut e = [0.0; 2 * MAX_PHASES];
@@ -198,7 +213,9 @@ impl OnlineClassifier {
         }
         let (d, m) = best_two(&lp[..n]);
         out.decision = d as u8;
-        out.margin = m.min(MARGIN_CAP);
+        out.margin = (m * self.inv_temperature).min(MARGIN_CAP);
+        out.novelty = max_ll;
+        out.unknown = max_ll < self.novelty_threshold;
         self.filter.step_emissions_n(n, &e[n..2 * n]);
         // Zero beyond `n`.
         out.posterior_filtered = *self.filter.belief_padded();
@@ -284,7 +301,12 @@ mod tests {
         v.extend(o.log_likelihood.iter().map(|x| x.to_bits()));
         v.extend(o.posterior.iter().map(|x| x.to_bits()));
         v.extend(o.posterior_filtered.iter().map(|x| x.to_bits()));
-        v.extend([o.margin.to_bits(), o.margin_filtered.to_bits()]);
+        v.extend([
+            o.margin.to_bits(),
+            o.margin_filtered.to_bits(),
+            o.novelty.to_bits(),
+        ]);
+        v.push(o.unknown as u64);
         v
     }
 

@@ -33,7 +33,9 @@ use crate::filter::{
     chain_from_durations,
 };
 use crate::metrics::Confusion;
-use crate::model::{Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance};
+use crate::model::{
+    Confidence, Covariance, MixtureConfig, Model, ModelParts, PriorKind, Priors, Provenance,
+};
 use contactd_gmm::Gmm;
 use contactd_recording::Run;
 use rayon::prelude::*;
@@ -1030,6 +1032,7 @@ fn train_inner(
         config: selected,
         mixtures,
         filter,
+        confidence: Confidence::default(),
         provenance: Provenance {
             created_by: format!("contactd-classifier {}", env!("CARGO_PKG_VERSION")),
             train_files: train_runs.iter().map(source).collect(),
