@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Reproduces the bundled classifier models config/models/shore30.json and shore6.json
 # (and, at the end, the behaviour prior config/models/prior.json):
-# trained on runs 00-03 of each material (DSM selection by leave-one-run-out CV over those four
-# runs, default staged search up to M = 20), runs 04-05 held out for testing. Then evaluates
-# them with the baselines of the paper's Table 1 and draws the figures into docs/bench/classifier/.
+# trained with the default procedure (`contactd train` with no other flag: run-grouped 6-fold CV
+# over tare, feature set, M and covariance, one-SE rule, calibration, novelty threshold) on
+# every bundled run of each material except 04 and 05, which stay held out for testing (and for
+# `contactd demo`). Then evaluates them with the baselines and draws the figures into
+# docs/bench/classifier/.
 #
 # Usage (from the repository root): scripts/train_bundled.sh
 set -euo pipefail
@@ -15,8 +17,8 @@ mkdir -p config/models docs/bench/classifier target/classifier
 
 for mat in shore30 shore6; do
   runs=sim/runs/$mat
-  "$bin" train --train $runs/run_00.mcap $runs/run_01.mcap $runs/run_02.mcap $runs/run_03.mcap \
-    --out config/models/$mat.json --report target/classifier/$mat-report.json --m-max 20
+  train=$(ls $runs/run_*.mcap | grep -v -e run_04 -e run_05)
+  "$bin" train --train $train --out config/models/$mat.json --report target/classifier/$mat-report.json
   "$bin" eval --model config/models/$mat.json --test $runs/run_04.mcap $runs/run_05.mcap \
     --baselines --json target/classifier/$mat-eval.json
   "$bin" plot --kind csr-vs-m target/classifier/$mat-report.json \
@@ -25,6 +27,8 @@ for mat in shore30 shore6; do
     -o docs/bench/classifier/classifier-$mat-outputs-run04.png
   "$bin" plot --kind confusion-filtered target/classifier/$mat-eval.json \
     -o docs/bench/classifier/classifier-$mat-confusion.png
+  "$bin" plot --kind calibration target/classifier/$mat-eval.json \
+    -o docs/bench/classifier/classifier-$mat-calibration.png
 done
 
 # The bundled behaviour prior config/models/prior.json (used by `contactd demo` by default and by

@@ -3,7 +3,7 @@
 
 use crate::data::{FitData, Prepared};
 use crate::error::ClassifierError;
-use crate::features::Scaling;
+use crate::features::{FeatureState, Scaling};
 use crate::filter::{FilterParams, ForwardFilter};
 use crate::metrics::Confusion;
 use crate::model::MixtureConfig;
@@ -67,6 +67,8 @@ pub(crate) fn multi_scorer(mixtures: &[Gmm]) -> Option<MultiScorer> {
 #[derive(Clone, Debug)]
 pub(crate) struct Bank {
     pub scaling: Scaling,
+    /// Sample rate the feature map's time constants refer to.
+    pub rate_hz: f64,
     pub mixtures: Vec<Gmm>,
     pub log_prior: Vec<f64>,
 }
@@ -83,9 +85,11 @@ impl Bank {
         let Some(mut scorer) = multi_scorer(&self.mixtures[..n]) else {
             return out;
         };
+        let mut state = FeatureState::new(self.scaling.features, self.rate_hz);
         for (i, x) in &run.feats {
             let mut z = *x;
-            self.scaling.apply(&mut z);
+            state.map(&mut z);
+            self.scaling.standardize(&mut z);
             let mut ll = [f64::NEG_INFINITY; MAX_PHASES];
             scorer.log_likelihoods(&z, &mut ll[..n]);
             for l in &mut ll[..n] {

@@ -2,9 +2,12 @@
 //!
 //! Selection only ever sees training runs (and explicit validation runs): the test runs are not
 //! an argument of [`crate::train::train`] at all. With two or more training runs and no
-//! validation runs the plan is leave-one-run-out: fold `k` fits on every training run but `k`
-//! and scores on run `k`. With validation runs there is one fold: fit on all training runs,
-//! score on the validation runs.
+//! validation runs the plan is run-grouped k-fold with `k = min(runs, max_folds)`: fold `j`
+//! scores the runs `i` with `i mod k = j` and fits on all others, so with at most `max_folds`
+//! runs it is leave-one-run-out. Whole runs are held out because samples within a run are
+//! strongly correlated: a sample-level split would score a run's neighbours of the samples it
+//! fitted on. With validation runs there is one fold: fit on all training runs, score on the
+//! validation runs.
 
 use serde::{Deserialize, Serialize};
 
@@ -26,9 +29,10 @@ pub struct Fold {
     pub score: Vec<RunRef>,
 }
 
-/// The folds for `n_train` training and `n_val` validation runs, or `None` when there is
-/// nothing to validate on (one training run and no validation runs).
-pub fn plan(n_train: usize, n_val: usize) -> Option<Vec<Fold>> {
+/// The folds for `n_train` training and `n_val` validation runs (at most `max_folds` ≥ 2
+/// folds), or `None` when there is nothing to validate on (one training run and no
+/// validation runs).
+pub fn plan(n_train: usize, n_val: usize, max_folds: usize) -> Option<Vec<Fold>> {
     if n_val > 0 {
         if n_train == 0 {
             return None;
@@ -41,11 +45,15 @@ pub fn plan(n_train: usize, n_val: usize) -> Option<Vec<Fold>> {
     if n_train < 2 {
         return None;
     }
+    let k = n_train.min(max_folds.max(2));
     Some(
-        (0..n_train)
-            .map(|k| Fold {
-                fit: (0..n_train).filter(|&i| i != k).collect(),
-                score: vec![RunRef::Train(k)],
+        (0..k)
+            .map(|j| Fold {
+                fit: (0..n_train).filter(|&i| i % k != j).collect(),
+                score: (0..n_train)
+                    .filter(|&i| i % k == j)
+                    .map(RunRef::Train)
+                    .collect(),
             })
             .collect(),
     )
@@ -57,7 +65,7 @@ mod tests {
 
     #[test]
     fn leave_one_run_out_never_fits_on_the_scored_run() {
-        let folds = plan(4, 0).unwrap();
+        let folds = plan(4, 0, 6).unwrap();
         assert_eq!(folds.len(), 4);
         for (k, f) in folds.iter().enumerate() {
             assert_eq!(f.score, vec![RunRef::Train(k)]);
@@ -68,11 +76,29 @@ mod tests {
 
     #[test]
     fn validation_runs_make_one_fold() {
-        let folds = plan(2, 3).unwrap();
+        let folds = plan(2, 3, 6).unwrap();
         assert_eq!(folds.len(), 1);
         assert_eq!(folds[0].fit, vec![0, 1]);
         assert_eq!(folds[0].score.len(), 3);
-        assert!(plan(1, 0).is_none());
-        assert!(plan(0, 2).is_none());
+        assert!(plan(1, 0, 6).is_none());
+        assert!(plan(0, 2, 6).is_none());
+    }
+
+    #[test]
+    fn many_runs_make_k_folds_that_score_every_run_once() {
+        let folds = plan(24, 0, 6).unwrap();
+        assert_eq!(folds.len(), 6);
+        let mut scored = Vec::new();
+        for f in &folds {
+            assert_eq!(f.score.len(), 4);
+            assert_eq!(f.fit.len(), 20);
+            for r in &f.score {
+                let RunRef::Train(i) = *r else { panic!() };
+                assert!(!f.fit.contains(&i));
+                scored.push(i);
+            }
+        }
+        scored.sort();
+        assert_eq!(scored, (0..24).collect::<Vec<_>>());
     }
 }

@@ -2,7 +2,7 @@
 //! the model's phases, per-phase samples and durations.
 
 use crate::error::ClassifierError;
-use crate::features::{FeatureSet, Scaling, tared};
+use crate::features::{FeatureSet, Scaling, mapped, tared};
 use crate::{DIM, MAX_PHASES};
 use contactd_recording::{DEFAULT_PHASE_NAMES, Run};
 
@@ -150,18 +150,29 @@ impl FitData {
         n: usize,
         tare_s: f64,
         features: FeatureSet,
+        rate_hz: f64,
         max_per_phase: usize,
     ) -> Result<FitData, ClassifierError> {
+        // Features run by run, in time order, exactly as the online path computes them.
+        let per_run: Vec<Vec<(usize, [f64; DIM])>> = runs
+            .iter()
+            .map(|r| mapped(features, rate_hz, &r.feats))
+            .collect();
         let all: Vec<[f64; DIM]> = runs
             .iter()
-            .flat_map(|r| {
-                r.feats
-                    .iter()
-                    .filter(|(i, _)| r.labels[*i] != 0)
-                    .map(|(_, x)| *x)
-            })
+            .zip(&per_run)
+            .flat_map(|(r, m)| m.iter().filter(|(i, _)| r.labels[*i] != 0).map(|(_, x)| *x))
             .collect();
         let scaling = Scaling::fit(tare_s, features, &all);
+        let mut mapped_per_phase: Vec<Vec<[f64; DIM]>> = vec![Vec::new(); n];
+        for (r, m) in runs.iter().zip(&per_run) {
+            for (i, x) in m {
+                let l = r.labels[*i] as usize;
+                if l >= 1 && l <= n {
+                    mapped_per_phase[l - 1].push(*x);
+                }
+            }
+        }
         let mut raw_per_phase: Vec<Vec<[f64; DIM]>> = vec![Vec::new(); n];
         let mut seg_total = vec![0.0; n];
         let mut seg_count = vec![0.0; n];
@@ -199,7 +210,7 @@ impl FitData {
         let names: Vec<String> = runs.iter().map(|r| r.name.clone()).collect();
         let total: f64 = seg_total.iter().sum();
         let mut per_phase = Vec::with_capacity(n);
-        for raw in &raw_per_phase {
+        for raw in &mapped_per_phase {
             let stride = if max_per_phase > 0 && raw.len() > max_per_phase {
                 raw.len().div_ceil(max_per_phase)
             } else {
@@ -208,7 +219,7 @@ impl FitData {
             let mut flat = Vec::with_capacity(raw.len() / stride * DIM + DIM);
             for x in raw.iter().step_by(stride) {
                 let mut z = *x;
-                scaling.apply(&mut z);
+                scaling.standardize(&mut z);
                 flat.extend_from_slice(&z);
             }
             per_phase.push(flat);

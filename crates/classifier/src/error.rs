@@ -32,7 +32,7 @@ pub enum ModelError {
         found: String,
     },
     /// Unsupported `version`.
-    #[error("field `version`: {found} is not supported (this build reads version 1)")]
+    #[error("field `version`: {found} is not supported (this build reads versions 1 and 2)")]
     Version {
         /// The version found.
         found: u64,

@@ -16,10 +16,10 @@ use crate::cfc::Cfc;
 use crate::data::Prepared;
 use crate::error::ClassifierError;
 use crate::features::FeatureSet;
-use crate::metrics::{Confusion, PhaseMetrics};
+use crate::metrics::{Calibration, Confusion, PhaseMetrics};
 use crate::model::{Covariance, MixtureConfig, Model};
 use crate::online::classify_run;
-use crate::train::fit_bank;
+use crate::train::{TrainConfig, fit_bank};
 use contactd_recording::Run;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -102,6 +102,17 @@ pub struct EvalReport {
     pub per_phase_filtered: Vec<PhaseMetrics>,
     /// Per test run.
     pub runs: Vec<RunEval>,
+    /// Reliability of the raw posteriors (the decided phase's probability against how often
+    /// it was right).
+    #[serde(default)]
+    pub calibration: Calibration,
+    /// Same for the filtered posteriors.
+    #[serde(default)]
+    pub calibration_filtered: Calibration,
+    /// Fraction of valid samples the model called unknown contact (on normal runs: false
+    /// alarms).
+    #[serde(default)]
+    pub unknown_rate: f64,
     /// The comparison table, when asked for.
     pub baselines: Option<Vec<BaselineRow>>,
     /// Things worth knowing.
@@ -162,8 +173,27 @@ pub fn evaluate_with(
     let mut raw = Confusion::new(&phases);
     let mut filt = Confusion::new(&phases);
     let mut runs = Vec::new();
+    let mut calibration = Calibration::new();
+    let mut calibration_filtered = Calibration::new();
+    let (mut valid, mut unknown) = (0u64, 0u64);
     for (run, p) in test.iter().zip(&prepared) {
         let outs = classify_run(model, run);
+        for (o, &l) in outs.iter().zip(&p.labels) {
+            if !o.valid {
+                continue;
+            }
+            valid += 1;
+            unknown += u64::from(o.unknown);
+            if l == 0 || l as usize > phases.len() {
+                continue;
+            }
+            let truth = l - 1;
+            calibration.add(o.posterior[o.decision as usize], o.decision == truth);
+            calibration_filtered.add(
+                o.posterior_filtered[o.decision_filtered as usize],
+                o.decision_filtered == truth,
+            );
+        }
         let dec: Vec<Option<usize>> = outs
             .iter()
             .map(|o| o.valid.then_some(o.decision as usize))
@@ -199,6 +229,13 @@ pub fn evaluate_with(
         confusion: raw,
         confusion_filtered: filt,
         runs,
+        calibration,
+        calibration_filtered,
+        unknown_rate: if valid > 0 {
+            unknown as f64 / valid as f64
+        } else {
+            0.0
+        },
         baselines,
         warnings,
     })
@@ -243,18 +280,18 @@ fn baseline_rows(
     let rate = model.sample_rate_hz();
     let report = model.provenance().report.as_ref();
     let mut cfg = report.map(|r| r.config.clone()).unwrap_or_default();
-    cfg.tare_s = model.scaling().tare_s;
+    let tare = model.scaling().tare_s;
     cfg.priors = model.priors().kind;
     let prepared: Vec<Prepared> = train
         .iter()
-        .map(|r| Prepared::new(r, phases, cfg.tare_s, rate, "training (baselines)"))
+        .map(|r| Prepared::new(r, phases, tare, rate, "training (baselines)"))
         .collect::<Result<_, _>>()?;
     let refs: Vec<&Prepared> = prepared.iter().collect();
     let mut rows = Vec::new();
 
     // CFC: its "training" is a mean and a standard deviation per feature.
     let t0 = Instant::now();
-    let data = crate::data::FitData::new(&refs, phases.len(), cfg.tare_s, FeatureSet::Wrench, 0)?;
+    let data = crate::data::FitData::new(&refs, phases.len(), tare, FeatureSet::Wrench, rate, 0)?;
     let cfc = Cfc::fit(&data.raw_per_phase).ok_or_else(|| ClassifierError::TooFewSamples {
         phase: "(some phase)".into(),
         got: 0,
@@ -293,10 +330,84 @@ fn baseline_rows(
         (raw.csr(), filt.csr())
     };
     let reg = 1e-6;
+
+    // Gaussian naive Bayes: one diagonal Gaussian per phase with the training fractions as
+    // priors, as scikit-learn's GaussianNB (whose variance smoothing is 1e-9 of the largest
+    // variance; here the features are standardised).
+    {
+        let mix = MixtureConfig::wrench(1, Covariance::Diag, 1e-9);
+        let mut nb = cfg.clone();
+        nb.priors = crate::model::PriorKind::Trained;
+        let t0 = Instant::now();
+        match fit_bank(&nb, tare, rate, phases, &refs, &mix) {
+            Ok((bank, data)) => {
+                let time = t0.elapsed().as_secs_f64();
+                let (csr, csrf) = score_bank(&bank, &data);
+                rows.push(BaselineRow {
+                    name: "Gaussian naive Bayes".into(),
+                    csr,
+                    csr_filtered: Some(csrf),
+                    train_time_s: time,
+                    config: "one diagonal Gaussian per phase on the wrench, trained priors".into(),
+                    note: "the peer a user tries first; filtered = with our filter's parameters"
+                        .into(),
+                    curve: vec![],
+                });
+            }
+            Err(e) => warnings.push(format!("baseline Gaussian naive Bayes: {e}")),
+        }
+    }
+
+    // A diagonal GMM on the wrench with M chosen by the same cross-validation as ours.
+    {
+        let dg = TrainConfig {
+            feature_sets: vec![FeatureSet::Wrench],
+            covariances: vec![Covariance::Diag],
+            tare_grid: vec![tare],
+            calibrate: false,
+            novelty_margin: None,
+            fixed: None,
+            ..cfg.clone()
+        };
+        let t0 = Instant::now();
+        match crate::train::train(&dg, train, None) {
+            Ok((m, _)) => {
+                let time = t0.elapsed().as_secs_f64();
+                let bank = Bank {
+                    scaling: m.scaling().clone(),
+                    rate_hz: rate,
+                    mixtures: m.mixtures().to_vec(),
+                    log_prior: m.priors().values.iter().map(|p| p.ln()).collect(),
+                };
+                let mut raw = Confusion::new(phases);
+                let mut filt = Confusion::new(phases);
+                for run in test {
+                    let s = bank.score(run);
+                    raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
+                    filt.merge(&confusion(
+                        phases,
+                        &run.labels,
+                        &decide_filtered(m.filter(), &s),
+                    ));
+                }
+                rows.push(BaselineRow {
+                    name: "diagonal GMM, M by cross-validation".into(),
+                    csr: raw.csr(),
+                    csr_filtered: Some(filt.csr()),
+                    train_time_s: time,
+                    config: m.config().to_string(),
+                    note: "the same CV search as ours, on the wrench with diagonal covariances only; filtered with its own CV filter".into(),
+                    curve: vec![],
+                });
+            }
+            Err(e) => warnings.push(format!("baseline diagonal GMM by CV: {e}")),
+        }
+    }
+
     for (name, m) in [("single Gaussian per phase", 1usize), ("EM-GMM (M = 3)", 3)] {
         let mix = MixtureConfig::wrench(m, Covariance::Full, reg);
         let t0 = Instant::now();
-        match fit_bank(&cfg, phases, &refs, &mix) {
+        match fit_bank(&cfg, tare, rate, phases, &refs, &mix) {
             Ok((bank, data)) => {
                 let time = t0.elapsed().as_secs_f64();
                 let (csr, csrf) = score_bank(&bank, &data);
@@ -320,7 +431,7 @@ fn baseline_rows(
     let mut best: Option<(usize, f64, f64)> = None;
     for m in 1..=opts.paper_m_max.max(1) {
         let mix = MixtureConfig::wrench(m, Covariance::Full, reg);
-        match fit_bank(&cfg, phases, &refs, &mix) {
+        match fit_bank(&cfg, tare, rate, phases, &refs, &mix) {
             Ok((bank, data)) => {
                 let (csr, csrf) = score_bank(&bank, &data);
                 curve.push((m, csr));
@@ -349,6 +460,7 @@ fn baseline_rows(
     let mut filt = Confusion::new(phases);
     let bank = Bank {
         scaling: model.scaling().clone(),
+        rate_hz: rate,
         mixtures: model.mixtures().to_vec(),
         log_prior: model.priors().values.iter().map(|p| p.ln()).collect(),
     };
@@ -362,7 +474,7 @@ fn baseline_rows(
         ));
     }
     rows.push(BaselineRow {
-        name: "ours (DSM by leave-one-run-out CV + forward filter)".into(),
+        name: "ours (default training: CV over tare, features, M and covariance, one-SE rule, forward filter)".into(),
         csr: raw.csr(),
         csr_filtered: Some(filt.csr()),
         train_time_s: report.map_or(f64::NAN, |r| r.time_total_s),

@@ -32,23 +32,44 @@ pub enum FeatureSet {
     /// run to run; `|f|` is redundant with the first two but not linearly, so the mixtures do
     /// not get a degenerate channel.
     NoTwist,
+    /// What a person reading the force plot sees, causally: the no-twist levels smoothed over
+    /// the last 0.1 s (`|f_xy|, fz, |t_xy|`), the trend of the axial force (its 0.3 s average
+    /// minus its 1.5 s average: pressing, releasing, sliding down a chamfer), and the log
+    /// spread of the lateral force and the lateral torque over the last second (stick-slip
+    /// while sliding, ringing in the chamfer). One sample alone says little about the phase;
+    /// its recent history says much more, and the trend and spreads do not move when the
+    /// sensor's offset does. State lives in [`FeatureState`].
+    Context,
 }
 
 impl FeatureSet {
     /// Every set, in order of preference on equal CV scores (the paper's first).
-    pub const ALL: [FeatureSet; 3] = [
+    pub const ALL: [FeatureSet; 4] = [
         FeatureSet::Wrench,
         FeatureSet::AxisInvariant,
         FeatureSet::NoTwist,
+        FeatureSet::Context,
     ];
 
-    /// Maps a tared wrench to the features in place.
+    /// The sets `contactd train` searches by default: the paper's wrench, the best
+    /// single-sample map and the causal context (the axis invariants lost to `no-twist`
+    /// everywhere on the bundled runs and would only cost search time).
+    pub const DEFAULT_SEARCH: [FeatureSet; 3] =
+        [FeatureSet::Wrench, FeatureSet::NoTwist, FeatureSet::Context];
+
+    /// Whether the features of a sample depend on the samples before it.
+    pub fn has_state(self) -> bool {
+        self == FeatureSet::Context
+    }
+
+    /// Maps a tared wrench to the features of a memoryless set in place ([`FeatureState`]
+    /// maps every set, [`FeatureSet::Context`] included).
     #[inline]
-    pub fn apply(self, x: &mut [f64; DIM]) {
+    fn apply(self, x: &mut [f64; DIM]) {
         // `sqrt` of the sum rather than `hypot`: several times faster, and a wrench large
         // enough to overflow the square (1e154 N) gives +inf, which the scorer rejects.
         match self {
-            FeatureSet::Wrench => {}
+            FeatureSet::Wrench | FeatureSet::Context => {}
             FeatureSet::AxisInvariant | FeatureSet::NoTwist => {
                 let [fx, fy, fz, tx, ty, tz] = *x;
                 let fxy2 = fx * fx + fy * fy;
@@ -76,6 +97,7 @@ impl std::fmt::Display for FeatureSet {
             FeatureSet::Wrench => "wrench",
             FeatureSet::AxisInvariant => "axis-invariant",
             FeatureSet::NoTwist => "no-twist",
+            FeatureSet::Context => "context",
         })
     }
 }
@@ -87,11 +109,149 @@ impl std::str::FromStr for FeatureSet {
             "wrench" => Ok(FeatureSet::Wrench),
             "axis-invariant" => Ok(FeatureSet::AxisInvariant),
             "no-twist" => Ok(FeatureSet::NoTwist),
+            "context" => Ok(FeatureSet::Context),
             _ => Err(format!(
-                "{s:?} is not a feature set (wrench, axis-invariant, no-twist)"
+                "{s:?} is not a feature set (wrench, axis-invariant, no-twist, context)"
             )),
         }
     }
+}
+
+/// Time constants of [`FeatureSet::Context`] (s).
+const LEVEL_TAU_S: f64 = 0.1;
+const TREND_FAST_TAU_S: f64 = 0.3;
+const TREND_SLOW_TAU_S: f64 = 1.5;
+const SPREAD_TAU_S: f64 = 1.0;
+/// Floors of the spreads (about the sensor's noise), so that a still sensor gives a finite
+/// logarithm and differences below the noise do not count.
+const FORCE_SPREAD_FLOOR_N: f64 = 0.05;
+const TORQUE_SPREAD_FLOOR_NM: f64 = 0.002;
+
+/// The causal state of the feature map for one run (or one daemon session): exponential
+/// averages and variances for [`FeatureSet::Context`], nothing for the memoryless sets. Fixed
+/// size, `Copy`: the online path copies it, steps the copy and commits it only when the
+/// sample is used, as it does the tare.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeatureState {
+    set: FeatureSet,
+    /// Smoothing factors `1 - exp(-dt/τ)` of the level, trend and spread averages.
+    a_level: f64,
+    a_fast: f64,
+    a_slow: f64,
+    a_spread: f64,
+    started: bool,
+    level: [f64; 3],
+    fz_fast: f64,
+    fz_slow: f64,
+    mean_f: [f64; 2],
+    var_f: f64,
+    mean_t: [f64; 2],
+    var_t: f64,
+}
+
+impl FeatureState {
+    /// A fresh state for `set` at `rate_hz`.
+    pub fn new(set: FeatureSet, rate_hz: f64) -> FeatureState {
+        let rate = if rate_hz.is_finite() && rate_hz > 0.0 {
+            rate_hz
+        } else {
+            100.0
+        };
+        let a = |tau: f64| 1.0 - (-1.0 / (rate * tau)).exp();
+        FeatureState {
+            set,
+            a_level: a(LEVEL_TAU_S),
+            a_fast: a(TREND_FAST_TAU_S),
+            a_slow: a(TREND_SLOW_TAU_S),
+            a_spread: a(SPREAD_TAU_S),
+            started: false,
+            level: [0.0; 3],
+            fz_fast: 0.0,
+            fz_slow: 0.0,
+            mean_f: [0.0; 2],
+            var_f: 0.0,
+            mean_t: [0.0; 2],
+            var_t: 0.0,
+        }
+    }
+
+    /// Forgets the history (a new run or controller session).
+    pub fn reset(&mut self) {
+        *self = FeatureState::new_like(self);
+    }
+
+    fn new_like(s: &FeatureState) -> FeatureState {
+        FeatureState {
+            started: false,
+            level: [0.0; 3],
+            fz_fast: 0.0,
+            fz_slow: 0.0,
+            mean_f: [0.0; 2],
+            var_f: 0.0,
+            mean_t: [0.0; 2],
+            var_t: 0.0,
+            ..*s
+        }
+    }
+
+    /// Maps the next tared wrench of the sequence to its features, in place.
+    #[inline]
+    pub fn map(&mut self, x: &mut [f64; DIM]) {
+        if self.set != FeatureSet::Context {
+            self.set.apply(x);
+            return;
+        }
+        let [fx, fy, fz, tx, ty, _] = *x;
+        let fxy = (fx * fx + fy * fy).sqrt();
+        let txy = (tx * tx + ty * ty).sqrt();
+        if !self.started {
+            self.started = true;
+            self.level = [fxy, fz, txy];
+            self.fz_fast = fz;
+            self.fz_slow = fz;
+            self.mean_f = [fx, fy];
+            self.mean_t = [tx, ty];
+        } else {
+            for (l, v) in self.level.iter_mut().zip([fxy, fz, txy]) {
+                *l += self.a_level * (v - *l);
+            }
+            self.fz_fast += self.a_fast * (fz - self.fz_fast);
+            self.fz_slow += self.a_slow * (fz - self.fz_slow);
+            let a = self.a_spread;
+            // Exponentially weighted mean and variance of the lateral vectors (West's update).
+            let (dfx, dfy) = (fx - self.mean_f[0], fy - self.mean_f[1]);
+            self.mean_f = [self.mean_f[0] + a * dfx, self.mean_f[1] + a * dfy];
+            self.var_f = (1.0 - a) * (self.var_f + a * (dfx * dfx + dfy * dfy));
+            let (dtx, dty) = (tx - self.mean_t[0], ty - self.mean_t[1]);
+            self.mean_t = [self.mean_t[0] + a * dtx, self.mean_t[1] + a * dty];
+            self.var_t = (1.0 - a) * (self.var_t + a * (dtx * dtx + dty * dty));
+        }
+        *x = [
+            self.level[0],
+            self.level[1],
+            self.level[2],
+            self.fz_fast - self.fz_slow,
+            0.5 * (self.var_f + FORCE_SPREAD_FLOOR_N * FORCE_SPREAD_FLOOR_N).ln(),
+            0.5 * (self.var_t + TORQUE_SPREAD_FLOOR_NM * TORQUE_SPREAD_FLOOR_NM).ln(),
+        ];
+    }
+}
+
+/// The features of one run's tared samples, in order, from a fresh state.
+pub(crate) fn mapped(
+    set: FeatureSet,
+    rate_hz: f64,
+    feats: &[(usize, [f64; DIM])],
+) -> Vec<(usize, [f64; DIM])> {
+    let mut st = FeatureState::new(set, rate_hz);
+    feats
+        .iter()
+        .map(|&(i, w)| {
+            let mut x = w;
+            st.map(&mut x);
+            (i, x)
+        })
+        .collect()
 }
 
 /// Scaling stored in the model: `x' = (φ(w − tare) − mean) / std` per channel, with `φ` the
@@ -121,27 +281,20 @@ impl Scaling {
         }
     }
 
-    /// Mean and standard deviation of the features of the tared wrenches `xs` (floored at 1e-9
-    /// relative to the mean's size, and 1 for a constant channel), keeping `tare_s`.
+    /// Mean and standard deviation of the features `xs` (already mapped by `features`;
+    /// floored at 1e-9 relative to the mean's size, and 1 for a constant channel), keeping
+    /// `tare_s`.
     pub fn fit(tare_s: f64, features: FeatureSet, xs: &[[f64; DIM]]) -> Scaling {
         let n = xs.len().max(1) as f64;
-        let xs: Vec<[f64; DIM]> = xs
-            .iter()
-            .map(|w| {
-                let mut x = *w;
-                features.apply(&mut x);
-                x
-            })
-            .collect();
         let mut mean = [0.0; DIM];
-        for x in &xs {
+        for x in xs {
             for d in 0..DIM {
                 mean[d] += x[d];
             }
         }
         mean.iter_mut().for_each(|m| *m /= n);
         let mut var = [0.0; DIM];
-        for x in &xs {
+        for x in xs {
             for d in 0..DIM {
                 var[d] += (x[d] - mean[d]).powi(2);
             }
@@ -163,10 +316,9 @@ impl Scaling {
         }
     }
 
-    /// Maps one tared wrench to its features and standardises them, in place.
+    /// Standardises one sample's features (mapped by a [`FeatureState`]), in place.
     #[inline]
-    pub fn apply(&self, x: &mut [f64; DIM]) {
-        self.features.apply(x);
+    pub fn standardize(&self, x: &mut [f64; DIM]) {
         for d in 0..DIM {
             x[d] = (x[d] - self.mean[d]) / self.std[d];
         }
@@ -308,7 +460,7 @@ mod tests {
         assert!((s.mean[0] - 4.5).abs() < 1e-12);
         assert_eq!(s.std[1], 1.0); // constant channel
         let mut x = xs[0];
-        s.apply(&mut x);
+        s.standardize(&mut x);
         assert!(x.iter().all(|v| v.is_finite()));
         assert!(s.check().is_ok());
         let mut bad = s.clone();
@@ -406,7 +558,7 @@ mod tests {
     }
 
     #[test]
-    fn scaling_maps_before_it_standardises_and_names_parse() {
+    fn state_maps_memoryless_sets_like_apply_and_names_parse() {
         let xs: Vec<[f64; DIM]> = (0..20)
             .map(|i| {
                 let a = i as f64 * 0.7;
@@ -416,14 +568,19 @@ mod tests {
                 )
             })
             .collect();
-        let s = Scaling::fit(0.0, FeatureSet::AxisInvariant, &xs);
-        assert_eq!(s.features, FeatureSet::AxisInvariant);
-        assert!((s.mean[0] - 3.95).abs() < 1e-12, "{}", s.mean[0]); // mean of |f_xy|
-        let mut x = xs[4];
-        s.apply(&mut x);
-        let mut y = xs[4];
-        FeatureSet::AxisInvariant.apply(&mut y);
-        assert!((x[0] - (y[0] - s.mean[0]) / s.std[0]).abs() < 1e-12);
+        for set in [
+            FeatureSet::Wrench,
+            FeatureSet::AxisInvariant,
+            FeatureSet::NoTwist,
+        ] {
+            let mut st = FeatureState::new(set, 100.0);
+            for x in &xs {
+                let (mut a, mut b) = (*x, *x);
+                st.map(&mut a);
+                set.apply(&mut b);
+                assert_eq!(a, b, "{set}");
+            }
+        }
         for f in FeatureSet::ALL {
             assert_eq!(f.to_string().parse::<FeatureSet>(), Ok(f));
         }
@@ -431,11 +588,66 @@ mod tests {
             "rotated"
                 .parse::<FeatureSet>()
                 .unwrap_err()
-                .contains("wrench")
+                .contains("context")
         );
         // Files written before the feature map existed are wrench models.
         let old = r#"{"tare_s":0.0,"mean":[0,0,0,0,0,0],"std":[1,1,1,1,1,1]}"#;
         let s: Scaling = serde_json::from_str(old).unwrap();
         assert_eq!(s.features, FeatureSet::Wrench);
+    }
+
+    /// A synthetic run: still, then pressing with a rising fz, then sliding with stick-slip
+    /// on the lateral force.
+    fn pressing_then_sliding() -> Vec<[f64; DIM]> {
+        (0..600)
+            .map(|i| {
+                let t = i as f64 / 100.0;
+                if t < 2.0 {
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                } else if t < 4.0 {
+                    [0.0, 0.0, 5.0 * (t - 2.0), 0.0, 0.0, 0.0]
+                } else {
+                    let slip = if i % 20 < 10 { 1.0 } else { -1.0 };
+                    [2.0 + slip, 0.5, 10.0, 0.02 * slip, 0.0, 0.0]
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn context_sees_trend_and_spread_and_ignores_offsets_in_them() {
+        let run = pressing_then_sliding();
+        let feats: Vec<(usize, [f64; DIM])> = run.iter().copied().enumerate().collect();
+        let ctx = mapped(FeatureSet::Context, 100.0, &feats);
+        // Still: no trend, spreads at their floors.
+        let still = ctx[150].1;
+        assert!(still[3].abs() < 1e-12);
+        assert!((still[4] - FORCE_SPREAD_FLOOR_N.ln()).abs() < 1e-9);
+        // Pressing: fz rising, so the fast average is ahead of the slow one.
+        assert!(ctx[390].1[3] > 1.0, "{:?}", ctx[390].1);
+        // Sliding with stick-slip: a lateral spread well above the floor.
+        assert!(ctx[590].1[4] > 0.0, "{:?}", ctx[590].1);
+        assert!((ctx[590].1[0] - 2.06).abs() < 0.5, "{:?}", ctx[590].1);
+        // A constant offset moves the levels by about itself and leaves trend and spreads.
+        let off = [0.3, -0.2, 0.4, 0.01, -0.01, 0.005];
+        let shifted: Vec<(usize, [f64; DIM])> = run
+            .iter()
+            .map(|w| std::array::from_fn(|d| w[d] + off[d]))
+            .enumerate()
+            .collect();
+        let cs = mapped(FeatureSet::Context, 100.0, &shifted);
+        for (a, b) in ctx.iter().zip(&cs) {
+            for d in 3..6 {
+                assert!((a.1[d] - b.1[d]).abs() < 1e-9, "channel {d}: {a:?} {b:?}");
+            }
+            assert!((b.1[1] - a.1[1] - 0.4).abs() < 1e-9);
+        }
+        // Reset forgets the history; every output is finite.
+        let mut st = FeatureState::new(FeatureSet::Context, 100.0);
+        let mut x = run[500];
+        st.map(&mut x);
+        st.reset();
+        assert_eq!(st, FeatureState::new(FeatureSet::Context, 100.0));
+        assert!(cs.iter().all(|(_, x)| x.iter().all(|v| v.is_finite())));
     }
 }

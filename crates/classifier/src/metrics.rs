@@ -1,5 +1,5 @@
 //! Classification metrics: confusion matrix, classification success rate (CSR), per-phase
-//! precision and recall.
+//! precision and recall, and calibration (reliability bins, expected calibration error).
 //!
 //! Rows of the confusion matrix are the true phase, columns the decided phase. Samples whose
 //! label is 0 or outside `1..=N` are not scored (counted in `unlabelled`). Labelled samples for
@@ -206,5 +206,88 @@ mod tests {
         let c = Confusion::new(&names(2));
         assert_eq!(c.csr(), 0.0);
         assert_eq!(c.per_phase()[0].recall, 0.0);
+    }
+}
+
+/// Reliability of a probability: samples binned by the probability given to the decided
+/// phase (10 equal bins), with how often that decision was right.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// Per bin: samples.
+    pub count: Vec<u64>,
+    /// Per bin: summed confidence.
+    pub confidence_sum: Vec<f64>,
+    /// Per bin: correct decisions.
+    pub correct: Vec<u64>,
+}
+
+/// Bins of [`Calibration`].
+pub const CALIBRATION_BINS: usize = 10;
+
+impl Calibration {
+    /// Empty bins.
+    pub fn new() -> Calibration {
+        Calibration {
+            count: vec![0; CALIBRATION_BINS],
+            confidence_sum: vec![0.0; CALIBRATION_BINS],
+            correct: vec![0; CALIBRATION_BINS],
+        }
+    }
+
+    /// One decision with confidence `p` (the decided phase's probability), right or not.
+    pub fn add(&mut self, p: f64, right: bool) {
+        if self.count.len() != CALIBRATION_BINS {
+            *self = Calibration::new();
+        }
+        if !p.is_finite() {
+            return;
+        }
+        let p = p.clamp(0.0, 1.0);
+        let b = ((p * CALIBRATION_BINS as f64) as usize).min(CALIBRATION_BINS - 1);
+        self.count[b] += 1;
+        self.confidence_sum[b] += p;
+        self.correct[b] += u64::from(right);
+    }
+
+    /// Adds another's bins.
+    pub fn merge(&mut self, o: &Calibration) {
+        if self.count.len() != CALIBRATION_BINS {
+            *self = Calibration::new();
+        }
+        for b in 0..CALIBRATION_BINS.min(o.count.len()) {
+            self.count[b] += o.count[b];
+            self.confidence_sum[b] += o.confidence_sum[b];
+            self.correct[b] += o.correct[b];
+        }
+    }
+
+    /// Expected calibration error: the sample-weighted mean |accuracy − confidence| over the
+    /// bins (0 = calibrated; NaN without samples).
+    pub fn ece(&self) -> f64 {
+        let total: u64 = self.count.iter().sum();
+        if total == 0 {
+            return f64::NAN;
+        }
+        let mut e = 0.0;
+        for b in 0..self.count.len() {
+            // n_b · |acc_b − conf_b| = |correct_b − Σ conf|.
+            e += (self.correct[b] as f64 - self.confidence_sum[b]).abs();
+        }
+        e / total as f64
+    }
+
+    /// Per non-empty bin: (mean confidence, accuracy, samples), for a reliability plot.
+    pub fn reliability(&self) -> Vec<(f64, f64, u64)> {
+        (0..self.count.len())
+            .filter(|&b| self.count[b] > 0)
+            .map(|b| {
+                let n = self.count[b] as f64;
+                (
+                    self.confidence_sum[b] / n,
+                    self.correct[b] as f64 / n,
+                    self.count[b],
+                )
+            })
+            .collect()
     }
 }

@@ -152,9 +152,16 @@ pub struct Provenance {
     /// Validation runs used for selection, if any.
     #[serde(default)]
     pub val_files: Vec<String>,
-    /// The training report: configuration, CV table, timings.
-    #[serde(default)]
+    /// The training report: configuration, CV table, timings. A report this build cannot read
+    /// (one written by an older version) is dropped on load: it describes how the model was
+    /// made, not what it computes.
+    #[serde(default, deserialize_with = "lenient_report")]
     pub report: Option<TrainReport>,
+}
+
+fn lenient_report<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<TrainReport>, D::Error> {
+    let v = Option::<serde_json::Value>::deserialize(d)?;
+    Ok(v.and_then(|v| serde_json::from_value(v).ok()))
 }
 
 /// How far the model's outputs can be trusted: a temperature for the per-sample posteriors and

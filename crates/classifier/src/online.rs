@@ -8,7 +8,7 @@
 //! `valid = false` and leaves all state (tare, filter) untouched. Deterministic: the same
 //! samples give bit-identical outputs.
 
-use crate::features::{Scaling, Tare, is_finite};
+use crate::features::{FeatureState, Scaling, Tare, is_finite};
 use crate::filter::ForwardFilter;
 use crate::model::Model;
 use crate::{DIM, MAX_PHASES};
@@ -64,6 +64,7 @@ pub struct OnlineClassifier {
     novelty_threshold: f64,
     scaling: Scaling,
     tare: Tare,
+    features: FeatureState,
     filter: ForwardFilter,
 }
 
@@ -96,6 +97,7 @@ impl OnlineClassifier {
                 .unwrap_or(f64::NEG_INFINITY),
             scaling: model.scaling().clone(),
             tare: Tare::new(model.scaling().tare_s, model.sample_rate_hz()),
+            features: FeatureState::new(model.scaling().features, model.sample_rate_hz()),
             filter: ForwardFilter::new(model.filter()),
         }
     }
@@ -155,7 +157,9 @@ impl OnlineClassifier {
         // The tare is updated on a copy and committed only when the sample is used.
         let mut tare = self.tare;
         tare.apply(&mut x);
-        self.scaling.apply(&mut x);
+        let mut features = self.features;
+        features.map(&mut x);
+        self.scaling.standardize(&mut x);
         let mut ll = [f64::NEG_INFINITY; MAX_PHASES];
         let mut lp = [f64::NEG_INFINITY; MAX_PHASES];
         let mut max = f64::NEG_INFINITY;
@@ -182,6 +186,7 @@ impl OnlineClassifier {
             return;
         }
         self.tare = tare;
+        self.features = features;
         // The exponentials of both softmaxes in one pass, four per call (three calls for five
         // phases instead of four): the posterior's `exp(lp_k - max)` in `0..n`, the filter's
         // tempered emissions in `n..2n`; unused slots are -inf and give 0.
@@ -234,6 +239,7 @@ impl OnlineClassifier {
     pub fn reset(&mut self) {
         self.filter.reset();
         self.tare.reset();
+        self.features.reset();
     }
 }
 

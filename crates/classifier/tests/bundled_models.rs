@@ -16,11 +16,19 @@ fn load(material: &str) -> Model {
 #[test]
 fn bundled_models_score_on_their_held_out_run() {
     // Floors a little under run 04's figures in docs/benchmarks.md (classifier section: shore6
-    // 94.2 / 98.0 %, shore30 86.0 / 90.9 %), so that a retrained model that got worse fails.
-    for (material, floor_raw, floor_filtered) in [("shore6", 0.93, 0.97), ("shore30", 0.85, 0.90)] {
+    // 98.25 / 98.13 %, shore30 97.89 / 98.60 %), so that a retrained model that got worse fails.
+    for (material, floor_raw, floor_filtered) in [("shore6", 0.97, 0.97), ("shore30", 0.97, 0.975)]
+    {
         let model = load(material);
         assert_eq!(model.n_phases(), 5);
-        let report = model.provenance().report.as_ref().unwrap();
+        let report = model
+            .provenance()
+            .report
+            .as_ref()
+            .expect("a training report");
+        // The default procedure: calibrated, with a novelty threshold.
+        assert!(model.confidence().novelty_threshold.is_some());
+        assert!(report.confidence.is_some());
         assert!(
             report
                 .train_runs

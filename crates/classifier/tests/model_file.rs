@@ -55,7 +55,11 @@ fn bad_files_are_rejected_with_the_place() {
             edit(|v| v["format"] = "contactd-gmm".into()),
             "field `format`",
         ),
-        (edit(|v| v["version"] = 2.into()), "field `version`: 2"),
+        (edit(|v| v["version"] = 3.into()), "field `version`: 3"),
+        (
+            edit(|v| v["confidence"]["raw_temperature"] = 0.0.into()),
+            "field `confidence.raw_temperature`",
+        ),
         (
             edit(|v| v["filter"]["leak"] = 0.9.into()),
             "field `filter.leak`: 0.9",
@@ -132,4 +136,21 @@ fn load_names_the_file() {
     assert!(e.to_string().contains("bad.json"), "{e}");
     let missing = Model::load(&dir.path().join("none.json")).unwrap_err();
     assert!(missing.to_string().contains("cannot read"), "{missing}");
+}
+
+#[test]
+fn version_1_files_load_without_calibration_or_novelty() {
+    // What a version-1 file looks like: no confidence block, and an old-style training report
+    // this build cannot parse (it is dropped, the model is kept).
+    let old = edit(|v| {
+        v["version"] = 1.into();
+        v.as_object_mut().unwrap().remove("confidence");
+        v["provenance"]["report"] = serde_json::json!({"config": {"tare_s": 0.0}});
+    });
+    let m = Model::from_json(&old).unwrap();
+    assert_eq!(m.confidence().raw_temperature, 1.0);
+    assert!(m.confidence().novelty_threshold.is_none());
+    assert!(m.provenance().report.is_none());
+    let run = common::thin(&common::bundled("shore30")[2], 10);
+    assert!(classify_run(&m, &run).iter().all(|o| !o.unknown));
 }

@@ -48,7 +48,11 @@ fn step_and_skip_do_not_allocate() {
         .map(|r| common::thin(r, 5))
         .collect();
     let mut cfg = common::fixed(3);
-    cfg.tare_s = 0.5;
+    cfg.tare_grid = vec![0.5];
+    // The causal context features carry state through the step too.
+    if let Some(f) = cfg.fixed.as_mut() {
+        f.features = contactd_classifier::FeatureSet::Context;
+    }
     let (trained, _) = train(&cfg, &runs, None).unwrap();
     // The bundled model: duration chains of hundreds of stages.
     let bundled = contactd_classifier::Model::load(

@@ -34,6 +34,8 @@ fn cv_matches_fold_models(cap: u32, floor: Option<f64>) {
     // One cap and one floor, so that the fold models below get the same kind of filter.
     cfg.stage_cap_grid = vec![cap];
     cfg.floor_grid = vec![floor];
+    // The per-configuration rows carry a filtered score only when the selection uses it.
+    cfg.select_by = contactd_classifier::train::SelectBy::Filtered;
     let (_, report) = train(&cfg, &runs, None).unwrap();
     assert_eq!(report.folds.len(), 3);
     let row = &report.table[0];

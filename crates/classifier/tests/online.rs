@@ -17,7 +17,11 @@ fn model() -> &'static Model {
             .map(|r| common::thin(r, 5))
             .collect();
         let mut cfg = common::fixed(3);
-        cfg.tare_s = 0.2; // exercise the causal tare too
+        cfg.tare_grid = vec![0.2]; // exercise the causal tare too
+        // ... and the causal feature state.
+        if let Some(f) = cfg.fixed.as_mut() {
+            f.features = contactd_classifier::FeatureSet::Context;
+        }
         train(&cfg, &runs, None).unwrap().0
     })
 }

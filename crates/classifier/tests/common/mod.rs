@@ -51,6 +51,7 @@ pub fn quick() -> TrainConfig {
         tempering_grid: vec![0.1, 0.5],
         max_iter: 30,
         max_fit_samples: 400,
+        tare_grid: vec![0.0],
         ..TrainConfig::default()
     }
 }

@@ -26,6 +26,10 @@ pub enum Kind {
     Confusion,
     /// Same, for the filtered decisions.
     ConfusionFiltered,
+    /// Reliability diagram (how often a decision given with probability p was right, raw and
+    /// filtered, with the expected calibration error) from an eval report (`.json`), or from
+    /// a run with `--model`.
+    Calibration,
 }
 
 /// Plot a run (and, with `--kind`, other figures) to PNG or SVG.
@@ -86,7 +90,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("loading {}", args.input.display()))?;
             plot::run::plot_run(&run, args.title, &args.output)?;
         }
-        Kind::CsrVsM | Kind::Outputs | Kind::Confusion | Kind::ConfusionFiltered => {
+        Kind::CsrVsM
+        | Kind::Outputs
+        | Kind::Confusion
+        | Kind::ConfusionFiltered
+        | Kind::Calibration => {
             classifier_figure(kind, &args)?;
         }
     }
@@ -148,7 +156,7 @@ fn classifier_figure(kind: Kind, args: &Args) -> anyhow::Result<()> {
                 .with_context(|| format!("loading {}", args.input.display()))?;
             plot::classifier::model_outputs(&model, &run, &args.output)
         }
-        Kind::Confusion | Kind::ConfusionFiltered => {
+        Kind::Confusion | Kind::ConfusionFiltered | Kind::Calibration => {
             let filtered = kind == Kind::ConfusionFiltered;
             let ev: contactd_classifier::eval::EvalReport = if is_json {
                 serde_json::from_value(read_json(&args.input)?)
@@ -163,6 +171,22 @@ fn classifier_figure(kind: Kind, args: &Args) -> anyhow::Result<()> {
                     .with_context(|| format!("loading {}", args.input.display()))?;
                 contactd_classifier::eval::evaluate(&model, std::slice::from_ref(&run), false)?
             };
+            if kind == Kind::Calibration {
+                let title = args.title.clone().unwrap_or_else(|| {
+                    format!(
+                        "reliability on {} samples: ECE raw {:.3}, filtered {:.3}",
+                        ev.samples,
+                        ev.calibration.ece(),
+                        ev.calibration_filtered.ece()
+                    )
+                });
+                return plot::classifier::reliability(
+                    &ev.calibration,
+                    &ev.calibration_filtered,
+                    &title,
+                    &args.output,
+                );
+            }
             let conf = if filtered {
                 &ev.confusion_filtered
             } else {

@@ -1,9 +1,10 @@
-//! `contactd train`: fit one mixture per phase, choosing the configuration (feature set, M,
-//! covariance, `reg_covar`) and the filter by leave-one-run-out cross-validation over the training runs
-//! (or on `--val` runs), and write the model (and optionally the full report).
+//! `contactd train`: fit one mixture per phase, choosing the configuration (tare, feature set,
+//! M, covariance, `reg_covar`) and the filter by run-grouped cross-validation over the training
+//! runs (or on `--val` runs), calibrate the posteriors, set the novelty threshold, and write the
+//! model (and optionally the full report).
 
 use anyhow::Context;
-use contactd_classifier::train::{Search, SelectBy, TrainConfig, train_with_progress};
+use contactd_classifier::train::{Search, SelectBy, Selection, TrainConfig, train_with_progress};
 use contactd_classifier::{Covariance, FeatureSet, MixtureConfig, PriorKind};
 use std::path::PathBuf;
 
@@ -34,25 +35,36 @@ pub struct Args {
     /// reg_covar with --m (standardised units).
     #[arg(long, requires = "m", default_value_t = 1e-4)]
     pub reg_covar: f64,
-    /// Feature sets cross-validation chooses from: `wrench` (the paper's 6-D wrench) and
-    /// `axis-invariant` (its six invariants under rotation about the tool z axis) and
-    /// `no-twist` (those invariants with the twist torque tz, noise and drift on a round
-    /// peg, replaced by |f|); default all. With --m, at most one (default wrench).
+    /// Feature sets cross-validation chooses from: `wrench` (the paper's 6-D wrench),
+    /// `axis-invariant` (its six invariants under rotation about the tool z axis), `no-twist`
+    /// (those invariants with the twist torque tz, noise and drift on a round peg, replaced by
+    /// |f|) and `context` (causal: smoothed levels, the axial force's trend, the lateral
+    /// spreads over the last second); default wrench, no-twist, context. With --m, at most one
+    /// (default wrench).
     #[arg(long, value_delimiter = ',')]
     pub features: Vec<FeatureSet>,
     /// Search the whole M × covariance × reg grid instead of the staged search.
     #[arg(long)]
     pub grid: bool,
-    /// Staged search: how many of the best M values of each feature set to refine over
-    /// covariance × reg.
+    /// Staged search: how many of the best configurations to refine over reg_covar.
     #[arg(long, default_value_t = 3)]
     pub refine: usize,
+    /// Staged search: values of M in a row without improvement before a series stops.
+    #[arg(long, default_value_t = 3)]
+    pub patience: usize,
+    /// Selection rule: `one-se` (the simplest configuration within one standard error of the
+    /// best mean fold CSR) or `best` (the best mean, today's argmax).
+    #[arg(long, default_value = "one-se", value_parser = parse_selection)]
+    pub select: Selection,
+    /// At most this many run-grouped CV folds (leave-one-run-out up to this many runs).
+    #[arg(long, default_value_t = 6)]
+    pub folds: usize,
     /// Select the mixture configuration by the filtered CV CSR instead of the raw one.
     #[arg(long)]
     pub select_filtered: bool,
     /// Duration-chain stage caps the filter search tries (1 = geometric durations, the
     /// cheapest filter; each stage costs a few nanoseconds per sample).
-    #[arg(long, value_delimiter = ',', default_value = "1,16,64,256,1024")]
+    #[arg(long, value_delimiter = ',', default_value = "1,16,64,256")]
     pub stage_caps: Vec<u32>,
     /// Emission floors (nats) the filter search tries besides none, e.g. `20,10,5,2`: each
     /// phase's log-likelihood enters as at least the best phase's minus the floor, so a run
@@ -63,11 +75,22 @@ pub struct Args {
     /// Use the training sample fractions as priors instead of equal priors.
     #[arg(long)]
     pub trained_priors: bool,
-    /// Tare window in s (0 = off; the bundled runs are already tared).
-    #[arg(long, default_value_t = 0.0)]
-    pub tare: f64,
+    /// Tare windows in s that cross-validation chooses from (0 = off; the same causal tare
+    /// runs live in the daemon).
+    #[arg(long, value_delimiter = ',', default_value = "0,0.5")]
+    pub tare: Vec<f64>,
+    /// Do not fit a temperature for the raw posteriors.
+    #[arg(long)]
+    pub no_calibrate: bool,
+    /// Novelty threshold margin: a sample is unknown contact below median − margin ·
+    /// (median − 0.1 % quantile) of the held-out best log-likelihoods.
+    #[arg(long, default_value_t = 3.0)]
+    pub novelty_margin: f64,
+    /// No novelty threshold (the model never says unknown contact).
+    #[arg(long)]
+    pub no_novelty: bool,
     /// At most this many samples per phase and fit (0 = all).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 4000)]
     pub max_fit_samples: usize,
     /// EM iteration cap.
     #[arg(long, default_value_t = 100)]
@@ -137,11 +160,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .chain(args.floors.iter().map(|&c| Some(c)))
             .collect(),
         feature_sets: if args.features.is_empty() {
-            FeatureSet::ALL.to_vec()
+            FeatureSet::DEFAULT_SEARCH.to_vec()
         } else {
             args.features
         },
-        tare_s: args.tare,
+        patience: args.patience,
+        selection: args.select,
+        max_folds: args.folds,
+        tare_grid: args.tare,
+        calibrate: !args.no_calibrate,
+        novelty_margin: (!args.no_novelty).then_some(args.novelty_margin),
         max_fit_samples: args.max_fit_samples,
         max_iter: args.max_iter,
         seed: args.seed,
@@ -154,7 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
             indicatif::ProgressStyle::with_template(
-                "{spinner} fitting {pos}/{len} mixtures [{elapsed_precise}] {wide_bar} eta {eta}",
+                "{spinner} fitting {pos}/{len} mixtures planned so far [{elapsed_precise}] {wide_bar} eta {eta}",
             )
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
@@ -185,27 +213,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.phases
     );
     let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.2} %", 100.0 * v));
-    let mut rows: Vec<_> = report.table.iter().filter(|r| r.cv_csr.is_some()).collect();
+    let mut rows: Vec<_> = report
+        .table
+        .iter()
+        .filter(|r| r.cv_csr_mean.is_some())
+        .collect();
     rows.sort_by(|a, b| {
-        b.cv_csr
-            .partial_cmp(&a.cv_csr)
-            .unwrap_or(std::cmp::Ordering::Equal)
+        b.cv_csr_mean
+            .unwrap_or(0.0)
+            .total_cmp(&a.cv_csr_mean.unwrap_or(0.0))
     });
     if !rows.is_empty() {
         println!(
-            "best configurations by CV CSR ({} scored):",
-            report.table.len()
+            "best configurations by mean fold CSR ({} scored, {} folds):",
+            report.table.len(),
+            report.folds.len()
         );
         println!(
-            "  {:<36} {:>10} {:>12} {:>9}",
-            "config", "CV CSR", "CV filtered", "fit s"
+            "  {:<44} {:>6} {:>16} {:>7} {:>8}",
+            "config", "tare", "CV CSR ± SE", "params", "fit s"
         );
         for r in rows.iter().take(8) {
             println!(
-                "  {:<36} {:>10} {:>12} {:>9.2}",
+                "  {:<44} {:>6} {:>9} ± {:>4.2} {:>7} {:>8.2}",
                 r.config.to_string(),
-                pct(r.cv_csr),
-                pct(r.cv_csr_filtered),
+                format!("{} s", r.tare_s),
+                pct(r.cv_csr_mean),
+                100.0 * r.cv_csr_se.unwrap_or(0.0),
+                r.n_params,
                 r.fit_time_s
             );
         }
@@ -214,9 +249,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if failed > 0 {
         println!("{failed} configurations failed to fit (see the report)");
     }
+    if let Some(b) = &report.best_by_mean
+        && (b.config != report.selected || b.tare_s != report.selected_tare_s)
+    {
+        println!(
+            "best mean fold CSR: {} (tare {} s) at {}; the {:?} rule picked a simpler one within one standard error",
+            b.config,
+            b.tare_s,
+            pct(b.cv_csr_mean),
+            "one-se"
+        );
+    }
+    if let Some(c) = &report.confidence {
+        println!(
+            "calibration on the held-out folds: raw temperature {} (ECE {:.3} -> {:.3}), filtered ECE {:.3}; novelty threshold {} ({} of held-out samples below it)",
+            c.raw_temperature,
+            c.ece_raw_uncalibrated,
+            c.ece_raw,
+            c.ece_filtered,
+            c.novelty_threshold
+                .map_or("none".to_string(), |t| format!("{t:.2} nats")),
+            c.novelty_false_alarm_cv
+                .map_or("-".to_string(), |f| format!("{:.3} %", 100.0 * f)),
+        );
+    }
     println!(
-        "selected {}: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e} {}, tempering {}, floor {})",
+        "selected {} with tare {} s: CV CSR {} raw, {} filtered (duration chains: cap {}, {} stages; leak {:e} {}, tempering {}, floor {})",
         report.selected,
+        report.selected_tare_s,
         pct(report.selected_cv_csr),
         pct(report.selected_cv_csr_filtered),
         report.filter.stage_cap,
@@ -237,6 +297,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+fn parse_selection(s: &str) -> Result<Selection, String> {
+    match s {
+        "one-se" => Ok(Selection::OneSe),
+        "best" => Ok(Selection::Best),
+        _ => Err(format!("{s:?}: expected one-se or best")),
+    }
 }
 
 /// Files and folders → the run files, in the order `load_runs` reads them.

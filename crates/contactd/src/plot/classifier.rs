@@ -1,10 +1,11 @@
 //! Classifier figures: CSR versus M (the paper's Fig. 7) from a training report, the per-phase
 //! model outputs over a run (Fig. 5: binary output and posteriors per phase, with the ground
-//! truth), and a confusion heat map. PNG or SVG by the output's extension.
+//! truth), a confusion heat map and a reliability diagram. PNG or SVG by the output's
+//! extension.
 
 use super::{Figure, draw_err, render};
 use anyhow::anyhow;
-use contactd_classifier::metrics::Confusion;
+use contactd_classifier::metrics::{Calibration, Confusion};
 use contactd_classifier::train::TrainReport;
 use contactd_classifier::{Covariance, FeatureSet, MixtureConfig, Model, Output, classify_run};
 use contactd_recording::Run;
@@ -36,16 +37,18 @@ pub fn csr_vs_m(
     let mut curves: BTreeMap<FeatureSet, BTreeMap<usize, (f64, f64)>> = BTreeMap::new();
     let mut time = BTreeMap::new();
     for r in &report.table {
-        let (Some(c), Some(cf)) = (r.cv_csr, r.cv_csr_filtered) else {
+        // Reports from before the mean fold CSR have only the pooled one.
+        let Some(c) = r.cv_csr_mean.or(r.cv_csr) else {
             continue;
         };
+        let cf = r.cv_csr_filtered.unwrap_or(f64::NAN);
         let e = curves
             .entry(r.config.features)
             .or_default()
             .entry(r.config.n_components)
-            .or_insert((0.0, 0.0));
+            .or_insert((0.0, f64::NAN));
         e.0 = e.0.max(c);
-        e.1 = e.1.max(cf);
+        e.1 = if e.1.is_nan() { cf } else { e.1.max(cf) };
         if r.config.covariance == Covariance::Full {
             time.entry(r.config.n_components).or_insert(r.fit_time_s);
         }
@@ -70,6 +73,7 @@ fn curve_colours(f: FeatureSet) -> (RGBColor, RGBColor) {
         FeatureSet::Wrench => (BLUE, RED),
         FeatureSet::AxisInvariant => (RGBColor(0, 150, 170), RGBColor(200, 0, 170)),
         FeatureSet::NoTwist => (RGBColor(0, 140, 0), RGBColor(230, 130, 0)),
+        FeatureSet::Context => (RGBColor(90, 0, 160), RGBColor(160, 100, 0)),
     }
 }
 
@@ -91,6 +95,7 @@ impl Figure for CsrVsM {
             .values()
             .flat_map(|c| c.values().flat_map(|v| [v.0, v.1]))
             .chain(self.paper.iter().map(|p| p.1))
+            .filter(|v| v.is_finite())
             .fold(1.0, f64::min);
         let lo = (100.0 * lo - 2.0).max(0.0).floor();
         let t_max = self
@@ -118,10 +123,15 @@ impl Figure for CsrVsM {
         for (&features, per_m) in &self.curves {
             let (c_raw, c_filt) = curve_colours(features);
             for (filtered, colour) in [(false, c_raw), (true, c_filt)] {
+                // The search scores the filter only when it selects by it.
                 let pts: Vec<(f64, f64)> = per_m
                     .iter()
                     .map(|(m, v)| (*m as f64, 100.0 * if filtered { v.1 } else { v.0 }))
+                    .filter(|p| p.1.is_finite())
                     .collect();
+                if pts.is_empty() {
+                    continue;
+                }
                 let what = if filtered {
                     "filtered"
                 } else {
@@ -369,4 +379,90 @@ fn label_at(names: &[String], v: f64, rows: bool) -> String {
     }
     let idx = if rows { n - 1 - k as usize } else { k as usize };
     names[idx].clone()
+}
+
+/// A reliability diagram: per confidence bin, the accuracy of the decisions, raw and filtered.
+struct Reliability<'a> {
+    raw: &'a Calibration,
+    filtered: &'a Calibration,
+    title: &'a str,
+}
+
+/// Reliability diagram of raw and filtered posteriors (bins from `contactd eval`), with the
+/// diagonal a calibrated classifier lies on; the marker area shows how many samples a bin
+/// holds.
+///
+/// # Errors
+/// No samples, or a drawing/IO failure.
+pub fn reliability(
+    raw: &Calibration,
+    filtered: &Calibration,
+    title: &str,
+    out: &Path,
+) -> anyhow::Result<()> {
+    if raw.reliability().is_empty() && filtered.reliability().is_empty() {
+        return Err(anyhow!("no calibration samples in the eval report"));
+    }
+    render(
+        &Reliability {
+            raw,
+            filtered,
+            title,
+        },
+        out,
+    )
+}
+
+impl Figure for Reliability<'_> {
+    fn size(&self) -> (u32, u32) {
+        (760, 700)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()> {
+        let mut ch = ChartBuilder::on(root)
+            .caption(self.title, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..1.0, 0f64..1.0)
+            .map_err(draw_err)?;
+        ch.configure_mesh()
+            .x_desc("probability given to the decided phase")
+            .y_desc("fraction of those decisions that were right")
+            .draw()
+            .map_err(draw_err)?;
+        ch.draw_series(LineSeries::new(
+            vec![(0.0, 0.0), (1.0, 1.0)],
+            BLACK.mix(0.4).stroke_width(1),
+        ))
+        .map_err(draw_err)?
+        .label("calibrated")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
+        for (cal, colour, name) in [
+            (self.raw, BLUE, "raw posterior"),
+            (self.filtered, RED, "filtered posterior"),
+        ] {
+            let bins = cal.reliability();
+            let total: u64 = bins.iter().map(|b| b.2).sum::<u64>().max(1);
+            let pts: Vec<(f64, f64)> = bins.iter().map(|b| (b.0, b.1)).collect();
+            ch.draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+                .map_err(draw_err)?
+                .label(format!("{name} (ECE {:.3})", cal.ece()))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+            ch.draw_series(bins.iter().map(|b| {
+                let r = 3.0 + 12.0 * (b.2 as f64 / total as f64).sqrt();
+                Circle::new((b.0, b.1), r as i32, colour.mix(0.5).filled())
+            }))
+            .map_err(draw_err)?;
+        }
+        ch.configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw_err)?;
+        Ok(())
+    }
 }
