@@ -6,7 +6,8 @@ Usage: check_mcap.py PATH... [--expect-json SPEC] [--summary-json]
 For every file it:
   * opens it with mcap's reader and validate_crcs=True (chunk, data and summary CRCs);
   * decodes every CDR message with mcap_ros2 (geometry_msgs/msg/WrenchStamped, PoseStamped,
-    sensor_msgs/msg/JointState) and every JSON message with json + a jsonschema validator built
+    sensor_msgs/msg/JointState, contactd_msgs/msg/ClassifierOutput with its phase_names channel
+    metadata) and every JSON message with json + a jsonschema validator built
     from the schema embedded in the file;
   * checks per-topic message counts against the summary statistics, log times in order, header
     stamps equal to publish_time, label/likelihood/decision/prior contents, a time-windowed indexed
@@ -44,6 +45,7 @@ DECISION = "/classifier/decision"
 POSE = "/lwr/pose"
 JOINTS = "/lwr/joints"
 PRIOR = "/prior/expected"
+OUTPUT = "/classifier/output"
 
 EXPECTED_SCHEMAS = {
     WRENCH: ("geometry_msgs/msg/WrenchStamped", "ros2msg", "cdr"),
@@ -53,6 +55,7 @@ EXPECTED_SCHEMAS = {
     LIKELIHOODS: ("lwr.PhaseLikelihoods", "jsonschema", "json"),
     DECISION: ("lwr.PhaseDecision", "jsonschema", "json"),
     PRIOR: ("contactd.PriorExpected", "jsonschema", "json"),
+    OUTPUT: ("contactd_msgs/msg/ClassifierOutput", "ros2msg", "cdr"),
 }
 
 
@@ -146,6 +149,17 @@ def check_file(path, spec):
                 except (json.JSONDecodeError, UnicodeDecodeError) as e:
                     problems.append(f"attachment {a.name!r} is application/json but not JSON: {e}")
 
+        output_phases = {}
+        for cid, ch in summary.channels.items():
+            if ch.topic == OUTPUT:
+                try:
+                    output_phases[cid] = json.loads(ch.metadata.get("phase_names", "null"))
+                except json.JSONDecodeError as e:
+                    problems.append(f"{OUTPUT}: channel metadata phase_names is not JSON: {e}")
+                if not isinstance(output_phases.get(cid), list):
+                    problems.append(f"{OUTPUT}: channel metadata lacks a phase_names list")
+                    output_phases[cid] = None
+
         counts = {}
         last_log = {}
         wrench_logs = []
@@ -195,6 +209,23 @@ def check_file(path, spec):
                         problems.append(f"{where}: {key} sums to {sum(vals)}")
                 if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
                     problems.append(f"{where}: timestamp != publish_time")
+            elif topic == OUTPUT:
+                st = decoded.stamp
+                if st.sec * 1_000_000_000 + st.nanosec != message.publish_time:
+                    problems.append(f"{where}: stamp != publish_time")
+                n = len(decoded.log_likelihood)
+                names = output_phases.get(channel.id)
+                if names is not None and len(names) != n:
+                    problems.append(f"{where}: {n} values for {len(names)} phase names")
+                for key in ("posterior", "posterior_filtered"):
+                    vals = list(getattr(decoded, key))
+                    if len(vals) != n:
+                        problems.append(f"{where}: {key} has {len(vals)} values for {n} phases")
+                    elif vals and abs(sum(vals) - 1.0) > 1e-5:  # float32 values
+                        problems.append(f"{where}: {key} sums to {sum(vals)}")
+                for key in ("phase_index", "phase_filtered_index"):
+                    if n and not 0 <= getattr(decoded, key) < n:
+                        problems.append(f"{where}: {key} {getattr(decoded, key)} outside 0..{n}")
             elif topic == DECISION:
                 if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
                     problems.append(f"{where}: timestamp != publish_time")

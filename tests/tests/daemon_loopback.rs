@@ -12,7 +12,9 @@ use contactd_classifier::classify_run;
 use contactd_daemon::sample::flags;
 use contactd_emulator::config::Schedule;
 use contactd_emulator::{EmulatorConfig, ScriptStep};
-use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_LIKELIHOODS, TOPIC_WRENCH, read_mcap};
+use contactd_recording::mcap::{
+    TOPIC_CLASSIFIER_OUTPUT, TOPIC_DECISION, TOPIC_LIKELIHOODS, TOPIC_WRENCH, read_mcap,
+};
 use contactd_tests::*;
 
 const N: usize = 2000;
@@ -131,8 +133,10 @@ fn live_decisions_equal_offline_classification_and_the_recording_reads_back() {
     assert!(!report.truncated);
     let n = r.sent;
     assert_eq!(report.messages_by_topic[TOPIC_WRENCH], n);
-    assert_eq!(report.messages_by_topic[TOPIC_DECISION], n);
-    assert_eq!(report.messages_by_topic[TOPIC_LIKELIHOODS], n);
+    // The default record.classifier_encoding: one CDR output per sample, no JSON channels.
+    assert_eq!(report.messages_by_topic[TOPIC_CLASSIFIER_OUTPUT], n);
+    assert!(!report.messages_by_topic.contains_key(TOPIC_DECISION));
+    assert!(!report.messages_by_topic.contains_key(TOPIC_LIKELIHOODS));
     // The lost marker at the end (friClose).
     assert_eq!(report.messages_by_topic["/contactd/events"], 1);
     assert_eq!(back.len() as u64, n);
@@ -163,6 +167,11 @@ fn without_a_model_it_still_answers_publishes_and_records() {
     );
     let (_, report) = read_mcap(s.summary.recording.as_ref().unwrap()).unwrap();
     assert_eq!(report.messages_by_topic[TOPIC_WRENCH], r.sent);
+    assert!(
+        !report
+            .messages_by_topic
+            .contains_key(TOPIC_CLASSIFIER_OUTPUT)
+    );
     assert!(!report.messages_by_topic.contains_key(TOPIC_DECISION));
     assert!(!s.summary.snapshot.classifier.model_loaded);
 }

@@ -3,7 +3,7 @@
 //! complete recording (with `/prior/expected` for every sample the prior predicted).
 
 use contactd::cli::demo::{Args, run, run_demo};
-use contactd_recording::mcap::{TOPIC_DECISION, TOPIC_PRIOR, TOPIC_WRENCH, read_mcap};
+use contactd_recording::mcap::{TOPIC_CLASSIFIER_OUTPUT, TOPIC_PRIOR, TOPIC_WRENCH, read_mcap};
 use contactd_tests::*;
 
 #[test]
@@ -43,7 +43,10 @@ fn demo_replays_classifies_records_and_summarises() {
     assert!(!report.truncated);
     assert_eq!(back.len() as u64, out.accepted);
     assert_eq!(report.messages_by_topic[TOPIC_WRENCH], out.accepted);
-    assert_eq!(report.messages_by_topic[TOPIC_DECISION], out.accepted);
+    assert_eq!(
+        report.messages_by_topic[TOPIC_CLASSIFIER_OUTPUT],
+        out.accepted
+    );
     // The bundled prior is on by default.
     assert!(
         out.prior

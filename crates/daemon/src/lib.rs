@@ -58,7 +58,7 @@ use std::time::Duration;
 use contactd_classifier::OnlineClassifier;
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::FriSocket;
-use contactd_recording::mcap::SessionWriter;
+use contactd_recording::mcap::RecordingSet;
 
 pub use error::DaemonError;
 pub use sample::{ClassifiedSample, WrenchSample};
@@ -82,8 +82,11 @@ pub struct Summary {
     pub snapshot: Snapshot,
     /// The publisher's final figures.
     pub publish: Option<PublishStats>,
-    /// The finished recording, if any.
+    /// The finished recording (with a split: the last file), if any.
     pub recording: Option<PathBuf>,
+    /// Every file the session finished, in order (one without a split; the cap of
+    /// `record.max_total_bytes` may have removed the oldest since).
+    pub recordings: Vec<PathBuf>,
     /// Samples recorded.
     pub recorded: u64,
     /// First recorder error, if any.
@@ -247,7 +250,7 @@ impl Daemon {
 fn spawn_recorder(
     threads: &mut Threads,
     cfg: &Config,
-    writer: SessionWriter,
+    writer: RecordingSet,
     rx: rtrb::Consumer<ClassifiedSample>,
     phases: &[String],
     prior: Option<&LoadedPrior>,
@@ -257,7 +260,7 @@ fn spawn_recorder(
         rx,
         writer,
         phases.to_vec(),
-        cfg.record.flush_interval,
+        &cfg.record,
         Arc::clone(telemetry),
     );
     if let Some(p) = prior {
@@ -459,15 +462,16 @@ impl DaemonHandle {
         if let Some(p) = &publish {
             self.telemetry.set_publish(p.clone());
         }
-        let (recording, recorded, record_error) = match (outcome, record_failure) {
-            (Some(o), _) => (o.path, o.samples, o.first_error),
-            (None, Some(f)) => (None, 0, Some(f)),
-            (None, None) => (None, 0, None),
+        let (recording, recordings, recorded, record_error) = match (outcome, record_failure) {
+            (Some(o), _) => (o.path, o.files, o.samples, o.first_error),
+            (None, Some(f)) => (None, Vec::new(), 0, Some(f)),
+            (None, None) => (None, Vec::new(), 0, None),
         };
         Summary {
             snapshot: self.telemetry.snapshot(),
             publish,
             recording,
+            recordings,
             recorded,
             record_error,
             failures,

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use contactd_classifier::Model;
 use contactd_fri::socket::{FriSocket, SocketOptions};
 use contactd_prior::{PriorModel, PriorPredictor};
-use contactd_recording::mcap::SessionWriter;
+use contactd_recording::mcap::RecordingSet;
 
 use crate::config::{Config, FriConfig};
 use crate::error::DaemonError;
@@ -93,17 +93,18 @@ pub fn fri_socket(cfg: &FriConfig) -> Result<(FriSocket, SocketAddr), DaemonErro
     Ok((socket, addr))
 }
 
-/// Creates `record.path` (as `<path>.partial`) with its metadata and attachments, if set.
+/// Creates the recording of `record.path` (its first file, as `<file>.partial`, with metadata
+/// and attachments), if set.
 pub fn recording(
     cfg: &Config,
     model: Option<&LoadedModel>,
     prior: Option<&LoadedPrior>,
     phases: &[String],
-) -> Result<Option<(SessionWriter, PathBuf)>, DaemonError> {
+) -> Result<Option<(RecordingSet, PathBuf)>, DaemonError> {
     let Some(path) = &cfg.record.path else {
         return Ok(None);
     };
-    let w = crate::record::create_writer(
+    let w = crate::record::create_recording(
         path,
         cfg,
         model.map(|m| m.json.as_str()),

@@ -162,6 +162,10 @@ pub struct PipelineCounters {
     pub recorded: AtomicU64,
     /// Recorder write or flush errors.
     pub record_errors: AtomicU64,
+    /// Recording files finished by a split (the last file of the session is not counted here).
+    pub record_files_split: AtomicU64,
+    /// Recording files removed by `record.max_total_bytes`.
+    pub record_files_removed: AtomicU64,
     /// Classified samples whose raw decision matched the truth label (truth present, model loaded).
     pub truth_match: AtomicU64,
     /// ... and whose filtered decision matched.
@@ -390,6 +394,12 @@ pub struct RecorderSnapshot {
     pub recorded: u64,
     /// Write or flush errors.
     pub errors: u64,
+    /// Files finished by a split so far (`record.split_every_s`, `record.split_bytes`).
+    #[serde(default)]
+    pub files_split: u64,
+    /// Files removed by the cap (`record.max_total_bytes`).
+    #[serde(default)]
+    pub files_removed: u64,
 }
 
 /// `latency_ns` in [`Snapshot`].
@@ -530,6 +540,8 @@ impl Telemetry {
             recorder: RecorderSnapshot {
                 recorded: g(&p.recorded),
                 errors: g(&p.record_errors),
+                files_split: g(&p.record_files_split),
+                files_removed: g(&p.record_files_removed),
             },
             latency_ns: LatencySnapshot {
                 reply: self.reply_latency(),

@@ -144,6 +144,18 @@ pub struct RawRecord {
     /// `record.attach_model`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub attach_model: Option<bool>,
+    /// `record.classifier_encoding`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub classifier_encoding: Option<String>,
+    /// `record.split_every_s`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split_every_s: Option<i64>,
+    /// `record.split_bytes`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split_bytes: Option<i64>,
+    /// `record.max_total_bytes`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_total_bytes: Option<i64>,
 }
 
 /// `[telemetry]` as written.
@@ -222,6 +234,38 @@ pub struct RecordConfig {
     pub attach_config: bool,
     /// Attach the model JSON to the MCAP.
     pub attach_model: bool,
+    /// How the per-sample classifier output is recorded (default [`ClassifierEncoding::Cdr`]).
+    pub classifier_encoding: ClassifierEncoding,
+    /// Start a new file after this much time (1..=604800 s); `None` (0 in the file) = never.
+    pub split_every: Option<Duration>,
+    /// Start a new file once it holds this many bytes (65536..=2^40); `None` (0) = never.
+    pub split_bytes: Option<u64>,
+    /// Remove the oldest files of the set while they hold more than this in total (needs a
+    /// split; at least twice `split_bytes`); `None` (0) = no cap.
+    pub max_total_bytes: Option<u64>,
+}
+
+/// `record.classifier_encoding`: the layout of the per-sample classifier channels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ClassifierEncoding {
+    /// `"cdr"`: one `contactd_msgs/msg/ClassifierOutput` per sample on `/classifier/output`
+    /// (`f32` values), the truth label on `/phase/label` only when it changes.
+    #[default]
+    Cdr,
+    /// `"json"`: `lwr.PhaseLikelihoods` and `lwr.PhaseDecision` per sample on
+    /// `/classifier/likelihoods` and `/classifier/decision` (`f64` values) and a truth label
+    /// per sample: the layout of earlier versions, for consumers that expect it.
+    Json,
+}
+
+impl ClassifierEncoding {
+    /// The config file's spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ClassifierEncoding::Cdr => "cdr",
+            ClassifierEncoding::Json => "json",
+        }
+    }
 }
 
 /// `[telemetry]`.
@@ -310,6 +354,10 @@ impl Default for RecordConfig {
             flush_interval: Duration::from_millis(DEFAULT_FLUSH_MS as u64),
             attach_config: true,
             attach_model: true,
+            classifier_encoding: ClassifierEncoding::Cdr,
+            split_every: None,
+            split_bytes: None,
+            max_total_bytes: None,
         }
     }
 }
@@ -422,6 +470,10 @@ impl Config {
                 flush_interval_ms: Some(self.record.flush_interval.as_millis() as i64),
                 attach_config: Some(self.record.attach_config),
                 attach_model: Some(self.record.attach_model),
+                classifier_encoding: Some(self.record.classifier_encoding.as_str().to_owned()),
+                split_every_s: Some(self.record.split_every.map_or(0, |d| d.as_secs() as i64)),
+                split_bytes: Some(self.record.split_bytes.map_or(0, |b| b as i64)),
+                max_total_bytes: Some(self.record.max_total_bytes.map_or(0, |b| b as i64)),
             },
             telemetry: RawTelemetry {
                 status_interval_s: Some(
@@ -566,6 +618,55 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             "expected a file path (or omit the key)",
         ));
     }
+    let classifier_encoding = match rec.classifier_encoding.as_deref() {
+        None | Some("cdr") => ClassifierEncoding::Cdr,
+        Some("json") => ClassifierEncoding::Json,
+        Some(other) => {
+            return Err(invalid(
+                "record.classifier_encoding",
+                format!("{other:?}"),
+                "expected \"cdr\" (compact, one message per sample) or \"json\" (the earlier layout)",
+            ));
+        }
+    };
+    let zero_or =
+        |key: &str, v: Option<i64>, lo: i64, hi: i64| -> Result<Option<u64>, ConfigError> {
+            match v.unwrap_or(0) {
+                0 => Ok(None),
+                v if (lo..=hi).contains(&v) => Ok(Some(v as u64)),
+                v => Err(invalid(
+                    key,
+                    v,
+                    &format!("expected 0 (off) or an integer in {lo}..={hi}"),
+                )),
+            }
+        };
+    let split_every_s = zero_or("record.split_every_s", rec.split_every_s, 1, 604_800)?;
+    let split_bytes = zero_or("record.split_bytes", rec.split_bytes, 65_536, 1 << 40)?;
+    let max_total_bytes = zero_or(
+        "record.max_total_bytes",
+        rec.max_total_bytes,
+        131_072,
+        1 << 50,
+    )?;
+    if let Some(cap) = max_total_bytes {
+        if split_every_s.is_none() && split_bytes.is_none() {
+            return Err(invalid(
+                "record.max_total_bytes",
+                cap,
+                "needs record.split_every_s or record.split_bytes: one endless file cannot be trimmed",
+            ));
+        }
+        if let Some(b) = split_bytes
+            && cap < 2 * b
+        {
+            return Err(invalid(
+                "record.max_total_bytes",
+                cap,
+                &format!("expected at least twice record.split_bytes ({})", 2 * b),
+            ));
+        }
+    }
     if let Some(p) = &raw.classifier.model
         && p.as_os_str().is_empty()
     {
@@ -645,6 +746,10 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             flush_interval: Duration::from_millis(flush_ms as u64),
             attach_config: rec.attach_config.unwrap_or(true),
             attach_model: rec.attach_model.unwrap_or(true),
+            classifier_encoding,
+            split_every: split_every_s.map(Duration::from_secs),
+            split_bytes,
+            max_total_bytes,
         },
         telemetry: TelemetryConfig {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
@@ -732,6 +837,38 @@ mod tests {
         assert!(e.to_string().contains("needs prior.model"), "{e}");
         let e = Config::from_toml_str("[prior]\nmodell = \"p.json\"\n", "f.toml").unwrap_err();
         assert!(e.to_string().contains("modell"), "{e}");
+    }
+
+    #[test]
+    fn record_split_keys_are_checked() {
+        let c = Config::from_toml_str(
+            "[record]\nsplit_every_s = 600\nsplit_bytes = 1048576\nmax_total_bytes = 10485760\nclassifier_encoding = \"json\"\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.record.split_every, Some(Duration::from_secs(600)));
+        assert_eq!(c.record.split_bytes, Some(1 << 20));
+        assert_eq!(c.record.max_total_bytes, Some(10 << 20));
+        assert_eq!(c.record.classifier_encoding, ClassifierEncoding::Json);
+        assert_eq!(Config::from_raw(c.to_raw()).unwrap(), c);
+        let d = Config::default();
+        assert_eq!(Config::from_raw(d.to_raw()).unwrap(), d);
+        for (text, key) in [
+            ("split_every_s = -1", "record.split_every_s"),
+            ("split_bytes = 100", "record.split_bytes"),
+            ("max_total_bytes = 1048576", "needs record.split_every_s"),
+            (
+                "split_bytes = 1048576\nmax_total_bytes = 1048576",
+                "twice record.split_bytes",
+            ),
+            (
+                "classifier_encoding = \"protobuf\"",
+                "record.classifier_encoding",
+            ),
+        ] {
+            let e = Config::from_toml_str(&format!("[record]\n{text}\n"), "t").unwrap_err();
+            assert!(e.to_string().contains(key), "{text}: {e}");
+        }
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Hand-written XCDR1 little-endian (`CDR_LE`) for the three ROS 2 types we record.
+//! Hand-written XCDR1 little-endian (`CDR_LE`) for the three ROS 2 types we record and our own
+//! `contactd_msgs/msg/ClassifierOutput` (layout in `docs/recording-format.md`).
 //!
 //! Alignment is relative to the first byte after the 4-byte encapsulation header, as the ROS 2
 //! RMW layers and `mcap_ros2` expect: primitives align to their own size (f64 to 8).
@@ -48,6 +49,19 @@ impl<'a> CdrWriter<'a> {
         let pos = self.buf.len() - ENCAPSULATION.len();
         let pad = (n - pos % n) % n;
         self.buf.extend(std::iter::repeat_n(0u8, pad));
+    }
+    pub(crate) fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+    pub(crate) fn f32(&mut self, v: f32) {
+        self.align(4);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    pub(crate) fn f32_seq(&mut self, vs: impl ExactSizeIterator<Item = f32>) {
+        self.u32(vs.len() as u32);
+        for v in vs {
+            self.f32(v);
+        }
     }
     pub(crate) fn u32(&mut self, v: u32) {
         self.align(4);
@@ -116,6 +130,29 @@ impl<'a> CdrReader<'a> {
     pub(crate) fn u32(&mut self) -> Result<u32, String> {
         let b = self.take(4, 4)?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    // The reader side of ClassifierOutput exists for the layout test; our own reader does not
+    // need the classifier's output.
+    #[cfg(test)]
+    pub(crate) fn u8(&mut self) -> Result<u8, String> {
+        Ok(self.take(1, 1)?[0])
+    }
+    #[cfg(test)]
+    pub(crate) fn f32(&mut self) -> Result<f32, String> {
+        let b = self.take(4, 4)?;
+        Ok(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    #[cfg(test)]
+    pub(crate) fn f32_seq(&mut self, out: &mut Vec<f32>) -> Result<(), String> {
+        let n = self.u32()? as usize;
+        if n > self.data.len() / 4 + 1 {
+            return Err(format!("sequence length {n} exceeds the payload"));
+        }
+        out.clear();
+        for _ in 0..n {
+            out.push(self.f32()?);
+        }
+        Ok(())
     }
     pub(crate) fn i32(&mut self) -> Result<i32, String> {
         let b = self.take(4, 4)?;
@@ -235,6 +272,66 @@ pub(crate) fn decode_joints(data: &[u8]) -> Result<(Header, [f64; 7]), String> {
     Ok((h, q))
 }
 
+/// One `contactd_msgs/msg/ClassifierOutput` as the writer takes it (values narrowed to `f32` on
+/// the way out; see `docs/recording-format.md` for why that is enough).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClassifierOutputMsg<'a> {
+    /// Raw decision, 0-based into the phase names.
+    pub phase_index: u8,
+    /// Decision of the causal filter, 0-based.
+    pub phase_filtered_index: u8,
+    /// Raw posterior of `phase_index`.
+    pub confidence: f64,
+    /// Subscriber-protocol flag bits of the sample.
+    pub flags: u32,
+    /// Per-phase log-likelihoods (`-inf` stays `-inf`).
+    pub log_likelihood: &'a [f64],
+    /// Per-phase posteriors of the sample alone.
+    pub posterior: &'a [f64],
+    /// Per-phase posteriors of the causal filter.
+    pub posterior_filtered: &'a [f64],
+}
+
+/// `contactd_msgs/msg/ClassifierOutput` (schema text: `schemas::CLASSIFIER_OUTPUT`).
+pub(crate) fn encode_classifier_output(
+    buf: &mut Vec<u8>,
+    sec: i32,
+    nanosec: u32,
+    m: &ClassifierOutputMsg<'_>,
+) {
+    let mut c = CdrWriter::new(buf);
+    c.i32(sec);
+    c.u32(nanosec);
+    c.u8(m.phase_index);
+    c.u8(m.phase_filtered_index);
+    c.f32(m.confidence as f32);
+    c.u32(m.flags);
+    for vs in [m.log_likelihood, m.posterior, m.posterior_filtered] {
+        c.f32_seq(vs.iter().map(|&v| v as f32));
+    }
+}
+
+/// The decoded form of [`encode_classifier_output`]: `(sec, nanosec, phase_index,
+/// phase_filtered_index, confidence, flags, [log_likelihood, posterior, posterior_filtered])`.
+#[cfg(test)]
+pub(crate) type DecodedClassifierOutput = (i32, u32, u8, u8, f32, u32, [Vec<f32>; 3]);
+
+#[cfg(test)]
+pub(crate) fn decode_classifier_output(data: &[u8]) -> Result<DecodedClassifierOutput, String> {
+    let mut c = CdrReader::new(data)?;
+    let sec = c.i32()?;
+    let nanosec = c.u32()?;
+    let phase = c.u8()?;
+    let filtered = c.u8()?;
+    let confidence = c.f32()?;
+    let flags = c.u32()?;
+    let mut arrays: [Vec<f32>; 3] = Default::default();
+    for a in &mut arrays {
+        c.f32_seq(a)?;
+    }
+    Ok((sec, nanosec, phase, filtered, confidence, flags, arrays))
+}
+
 /// Shepperd's method: numerically stable for every rotation; `[x, y, z, w]`, `w >= 0`.
 fn quat_from_matrix(f: &[f64; 12]) -> [f64; 4] {
     let (m00, m01, m02) = (f[0], f[1], f[2]);
@@ -352,6 +449,37 @@ mod tests {
                     f[k]
                 );
             }
+        }
+    }
+
+    #[test]
+    fn classifier_output_layout_is_xcdr1() {
+        let ll = [-1.5, f64::NEG_INFINITY, -3.25];
+        let post = [0.75, 0.0, 0.25];
+        let m = ClassifierOutputMsg {
+            phase_index: 0,
+            phase_filtered_index: 2,
+            confidence: 0.75,
+            flags: 0x11,
+            log_likelihood: &ll,
+            posterior: &post,
+            posterior_filtered: &post,
+        };
+        let mut buf = Vec::new();
+        encode_classifier_output(&mut buf, 7, 9, &m);
+        // stamp 8, two u8 at 8..10, pad to 12, f32 at 12, u32 at 16, then 3 x (u32 + 3 f32).
+        assert_eq!(buf.len(), 4 + 20 + 3 * 16);
+        assert_eq!(&buf[4..8], &7i32.to_le_bytes());
+        assert_eq!(&buf[12..14], &[0, 2]);
+        assert_eq!(&buf[16..20], &0.75f32.to_le_bytes());
+        assert_eq!(&buf[20..24], &0x11u32.to_le_bytes());
+        assert_eq!(&buf[24..28], &3u32.to_le_bytes());
+        let (sec, ns, p, f, c, fl, a) = decode_classifier_output(&buf).unwrap();
+        assert_eq!((sec, ns, p, f, c, fl), (7, 9, 0, 2, 0.75, 0x11));
+        assert_eq!(a[0], vec![-1.5, f32::NEG_INFINITY, -3.25]);
+        assert_eq!(a[2], vec![0.75, 0.0, 0.25]);
+        for n in 0..buf.len() {
+            assert!(decode_classifier_output(&buf[..n]).is_err(), "len {n}");
         }
     }
 

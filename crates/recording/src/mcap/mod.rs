@@ -8,6 +8,7 @@
 //! | [`TOPIC_PHASE_LABEL`] `/phase/label` | `lwr.PhaseLabel` (`jsonschema`) | `json` |
 //! | [`TOPIC_LIKELIHOODS`] `/classifier/likelihoods` | `lwr.PhaseLikelihoods` (`jsonschema`) | `json` |
 //! | [`TOPIC_DECISION`] `/classifier/decision` | `lwr.PhaseDecision` (`jsonschema`) | `json` |
+//! | [`TOPIC_CLASSIFIER_OUTPUT`] `/classifier/output` | `contactd_msgs/msg/ClassifierOutput` (`ros2msg`) | `cdr` |
 //!
 //! Times: `log_time` is the receive time (offline runs: `start_time_ns + t`), `publish_time` and
 //! the header stamp are the sample time. The run's metadata is a Metadata record named `"run"`
@@ -18,10 +19,13 @@
 
 mod cdr;
 mod reader;
+mod rotate;
 pub mod schemas;
 mod writer;
 
+pub use cdr::ClassifierOutputMsg;
 pub use reader::{ReadReport, read_mcap, read_mcap_bytes};
+pub use rotate::{FileTemplate, RecordingSet, Rotated, SPLIT_METADATA, SplitPolicy, utc_stamp};
 pub use writer::{
     Attachment, PriorMsg, SessionWriter, WriterOptions, partial_path, write_mcap, write_mcap_with,
 };
@@ -34,6 +38,9 @@ pub const TOPIC_PHASE_LABEL: &str = "/phase/label";
 pub const TOPIC_LIKELIHOODS: &str = "/classifier/likelihoods";
 /// The classifier's decision (`lwr.PhaseDecision`).
 pub const TOPIC_DECISION: &str = "/classifier/decision";
+/// The classifier's whole output per sample in one CDR message
+/// (`contactd_msgs/msg/ClassifierOutput`), the compact alternative to the two JSON topics above.
+pub const TOPIC_CLASSIFIER_OUTPUT: &str = "/classifier/output";
 /// The behaviour prior's expected wrench (issue 9; written with [`SessionWriter::write_json`]).
 pub const TOPIC_PRIOR: &str = "/prior/expected";
 /// Tool pose (`geometry_msgs/msg/PoseStamped`).

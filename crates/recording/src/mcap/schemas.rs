@@ -63,6 +63,23 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec";
 
+/// `ros2msg` text of `contactd_msgs/msg/ClassifierOutput`, our own type: the classifier's output
+/// for one sample in one message (`docs/recording-format.md` has the field meanings). The phase
+/// names are not repeated per message: they are the channel's `phase_names` metadata (a JSON
+/// array) and the session's.
+pub const CLASSIFIER_OUTPUT: &str = "builtin_interfaces/Time stamp
+uint8 phase_index
+uint8 phase_filtered_index
+float32 confidence
+uint32 flags
+float32[] log_likelihood
+float32[] posterior
+float32[] posterior_filtered
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec";
+
 /// JSON Schema of `lwr.PhaseLabel`.
 pub const PHASE_LABEL: &str = r##"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"lwr.PhaseLabel","type":"object","properties":{"timestamp":{"$ref":"#/$defs/time"},"phase":{"type":"integer","minimum":0,"maximum":255,"description":"ground-truth label, 1..=N (0 = none)"},"name":{"type":"string"}},"required":["timestamp","phase","name"],"additionalProperties":false,"$defs":{"time":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}},"required":["sec","nsec"],"additionalProperties":false}}}"##;
 
@@ -86,7 +103,7 @@ mod tests {
 
     #[test]
     fn ros2msg_texts_use_80_char_separators_and_json_schemas_parse() {
-        for text in [WRENCH_STAMPED, POSE_STAMPED, JOINT_STATE] {
+        for text in [WRENCH_STAMPED, POSE_STAMPED, JOINT_STATE, CLASSIFIER_OUTPUT] {
             for line in text.lines().filter(|l| l.starts_with('=')) {
                 assert_eq!(line, SEP);
             }

@@ -9,11 +9,11 @@ use ::mcap::records::MessageHeader;
 use ::mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
-use super::cdr::{self, Header};
+use super::cdr::{self, ClassifierOutputMsg, Header};
 use super::schemas;
 use super::{
-    TOPIC_DECISION, TOPIC_JOINTS, TOPIC_LIKELIHOODS, TOPIC_PHASE_LABEL, TOPIC_POSE, TOPIC_PRIOR,
-    TOPIC_WRENCH,
+    TOPIC_CLASSIFIER_OUTPUT, TOPIC_DECISION, TOPIC_JOINTS, TOPIC_LIKELIHOODS, TOPIC_PHASE_LABEL,
+    TOPIC_POSE, TOPIC_PRIOR, TOPIC_WRENCH,
 };
 use crate::{RecordingError, Run};
 
@@ -149,6 +149,9 @@ pub struct SessionWriter {
     writer: Writer<BufWriter<File>>,
     path: PathBuf,
     partial: PathBuf,
+    /// A second handle on the `.partial` file, for its size (`fstat`) without reaching into the
+    /// MCAP writer.
+    size_probe: File,
     opts: WriterOptions,
     channels: HashMap<String, Channel>,
     buf: Vec<u8>,
@@ -218,6 +221,9 @@ impl SessionWriter {
         }
         let partial = partial_path(path);
         let file = create_locked_partial(&partial)?;
+        let size_probe = file
+            .try_clone()
+            .map_err(|e| RecordingError::io(&partial, "dup", e))?;
         let writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_level(opts.compression_level)
@@ -234,6 +240,7 @@ impl SessionWriter {
             writer,
             path: path.to_path_buf(),
             partial,
+            size_probe,
             opts,
             channels: HashMap::new(),
             buf: Vec::with_capacity(256),
@@ -252,6 +259,15 @@ impl SessionWriter {
         &self.partial
     }
 
+    /// Bytes in the file now: exact right after [`SessionWriter::flush`]; otherwise the open
+    /// chunk and up to 64 KiB of buffered output are not counted yet.
+    pub fn bytes_on_disk(&self) -> Result<u64, RecordingError> {
+        self.size_probe
+            .metadata()
+            .map(|m| m.len())
+            .map_err(|e| RecordingError::io(&self.partial, "stat", e))
+    }
+
     fn mcap_err(&self, source: ::mcap::McapError) -> RecordingError {
         RecordingError::McapWrite {
             path: self.partial.clone(),
@@ -266,6 +282,25 @@ impl SessionWriter {
         schema_encoding: &str,
         schema: &str,
         message_encoding: &str,
+    ) -> Result<u16, RecordingError> {
+        self.channel_with_metadata(
+            topic,
+            schema_name,
+            schema_encoding,
+            schema,
+            message_encoding,
+            &BTreeMap::new(),
+        )
+    }
+
+    fn channel_with_metadata(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_encoding: &str,
+        schema: &str,
+        message_encoding: &str,
+        metadata: &BTreeMap<String, String>,
     ) -> Result<u16, RecordingError> {
         if let Some(c) = self.channels.get(topic) {
             if c.schema_name != schema_name {
@@ -285,7 +320,7 @@ impl SessionWriter {
             .map_err(|e| self.mcap_err(e))?;
         let id = self
             .writer
-            .add_channel(sid, topic, message_encoding, &BTreeMap::new())
+            .add_channel(sid, topic, message_encoding, metadata)
             .map_err(|e| self.mcap_err(e))?;
         self.channels.insert(
             topic.to_string(),
@@ -521,6 +556,48 @@ impl SessionWriter {
         self.emit(TOPIC_DECISION, log_time_ns, stamp_ns)
     }
 
+    /// A `contactd_msgs/msg/ClassifierOutput` (CDR) on [`TOPIC_CLASSIFIER_OUTPUT`]: decision,
+    /// likelihoods and posteriors of one sample in one message, values as `f32`. The channel's
+    /// metadata `phase_names` (a JSON array) names the array slots: [`WriterOptions::phase_names`].
+    pub fn write_classifier_output(
+        &mut self,
+        log_time_ns: u64,
+        stamp_ns: u64,
+        msg: &ClassifierOutputMsg<'_>,
+    ) -> Result<(), RecordingError> {
+        let n = msg.log_likelihood.len();
+        if msg.posterior.len() != n || msg.posterior_filtered.len() != n {
+            return Err(RecordingError::Writer {
+                path: self.partial.clone(),
+                problem: format!(
+                    "write_classifier_output: {n} log-likelihoods but {}/{} posteriors",
+                    msg.posterior.len(),
+                    msg.posterior_filtered.len()
+                ),
+            });
+        }
+        if !self.channels.contains_key(TOPIC_CLASSIFIER_OUTPUT) {
+            let names = serde_json::to_string(&self.opts.phase_names).map_err(|e| {
+                RecordingError::Writer {
+                    path: self.partial.clone(),
+                    problem: format!("phase names: {e}"),
+                }
+            })?;
+            let meta = BTreeMap::from([("phase_names".to_owned(), names)]);
+            self.channel_with_metadata(
+                TOPIC_CLASSIFIER_OUTPUT,
+                "contactd_msgs/msg/ClassifierOutput",
+                "ros2msg",
+                schemas::CLASSIFIER_OUTPUT,
+                "cdr",
+                &meta,
+            )?;
+        }
+        let h = Header::from_ns(stamp_ns, "");
+        cdr::encode_classifier_output(&mut self.buf, h.sec, h.nanosec, msg);
+        self.emit(TOPIC_CLASSIFIER_OUTPUT, log_time_ns, stamp_ns)
+    }
+
     /// A `contactd.PriorExpected` on [`TOPIC_PRIOR`] (non-finite numbers are written as `null`).
     pub fn write_prior(
         &mut self,
@@ -611,8 +688,10 @@ impl SessionWriter {
             writer,
             path,
             partial,
+            size_probe,
             ..
         } = self;
+        drop(size_probe);
         let file = writer
             .into_inner()
             .into_inner()
