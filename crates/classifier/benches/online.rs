@@ -179,6 +179,17 @@ fn bench(c: &mut Criterion) {
                 black_box(out.decision_filtered)
             })
         });
+        let ctx = shared::bench_model_on(&runs, m, contactd_classifier::FeatureSet::Context)
+            .expect("training");
+        let mut clf_ctx = OnlineClassifier::new(&ctx);
+        let mut k = 0usize;
+        g.bench_function("contactd, context features (step + filter)", |b| {
+            b.iter(|| {
+                clf_ctx.step(black_box(&test[k]), &mut out);
+                k = next(k, test.len());
+                black_box(out.decision_filtered)
+            })
+        });
         let mut naive = Naive::new(&model);
         let mut j = 0usize;
         g.bench_function("naive peer", |b| {

@@ -5,12 +5,25 @@
 //! (the same model at any thread count; one thread keeps callgrind's totals free of pool noise).
 
 use contactd_classifier::train::{Search, TrainConfig, train};
-use contactd_classifier::{ClassifierError, Covariance, MixtureConfig, Model};
+use contactd_classifier::{ClassifierError, Covariance, FeatureSet, MixtureConfig, Model};
 use contactd_recording::Run;
 
 pub(crate) fn bench_model(runs: &[Run], m: usize) -> Result<Model, ClassifierError> {
+    bench_model_on(runs, m, FeatureSet::Wrench)
+}
+
+/// The same on another feature set (the default training's `context` carries a causal state).
+pub(crate) fn bench_model_on(
+    runs: &[Run],
+    m: usize,
+    features: FeatureSet,
+) -> Result<Model, ClassifierError> {
     let cfg = TrainConfig {
-        fixed: Some(MixtureConfig::wrench(m, Covariance::Full, 1e-3)),
+        fixed: Some(MixtureConfig {
+            features,
+            ..MixtureConfig::wrench(m, Covariance::Full, 1e-3)
+        }),
+        tare_grid: vec![0.0],
         search: Search::Grid,
         stage_cap_grid: vec![1],
         max_iter: 50,
