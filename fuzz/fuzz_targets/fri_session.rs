@@ -2,9 +2,12 @@
 //! quality, KRL slots, period, arrival time) and watchdog timeouts. Never panics, and:
 //! every measurement is classified exactly once (`received == accepted + duplicates + reordered`),
 //! each fresh one is answered exactly once with a reply that is itself a valid command reflecting
-//! its counter, and nothing else is answered.
+//! its counter, and nothing else is answered. Datagrams come from three sources of one host
+//! (the op byte picks the port; a config bit pins the first): a source `admit` refuses never
+//! changes the session, and while a peer is alive and not lost no other source is admitted.
 #![no_main]
 
+use std::net::SocketAddr;
 use std::time::Duration;
 
 use contactd_fri::session::{Session, SessionConfig};
@@ -19,8 +22,10 @@ fuzz_target!(|data: &[u8]| {
         watchdog_cycles: u32::from(cfg_byte % 8),
         max_gap: u16::from(cfg_byte) * 8,
         reorder_window: u16::from(cfg_byte >> 2),
+        controller: (cfg_byte & 0x80 != 0).then(|| source(0)),
         ..SessionConfig::default()
     });
+    let mut refused = 0u64;
     let mut now = Duration::ZERO;
     let mut msr = MsrRepr::default();
     let mut buf = [0u8; CMD_LEN];
@@ -48,7 +53,23 @@ fuzz_target!(|data: &[u8]| {
                 msr.power = u16::from(step[5] >> 4);
                 msr.desired_msr_sample_time = f32::from(step[6]) * 1e-3;
                 msr.krl.int[7] = i32::from(step[7] as i8);
-                let outcome = session.on_measurement(now, &msr);
+                let from = source((step[0] >> 2) % 3);
+                let before = *session.counters();
+                let (peer, lost) = (session.peer(), session.is_lost());
+                if !session.admit(from) {
+                    refused += 1;
+                    assert!(peer.is_some() && (!lost || session.config().controller.is_some()));
+                    assert_ne!(peer, Some(from));
+                    let mut after = before;
+                    after.other_source += 1;
+                    assert_eq!(*session.counters(), after, "a refused source changed counters");
+                    assert_eq!(session.poll_transmit(now, &mut buf), None);
+                    continue;
+                }
+                let Some(outcome) = session.on_measurement_from(now, from, &msr) else {
+                    panic!("an admitted source was refused");
+                };
+                assert_eq!(session.peer(), Some(from));
                 let reply = session.poll_transmit(now, &mut buf);
                 if outcome.is_fresh() {
                     fresh += 1;
@@ -78,6 +99,11 @@ fuzz_target!(|data: &[u8]| {
         assert_eq!(c.received, c.accepted + c.duplicates + c.reordered);
         assert_eq!(c.accepted, fresh);
         assert_eq!(c.replies, fresh);
+        assert_eq!(c.other_source, refused);
         assert!(c.missing >= c.gaps);
     }
 });
+
+fn source(i: u8) -> SocketAddr {
+    SocketAddr::from(([10, 0, 0, 5], 6000 + u16::from(i)))
+}

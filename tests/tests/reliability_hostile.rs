@@ -251,3 +251,155 @@ fn subscriber_port_flood_does_not_disturb_the_fri_loop() {
     let p = summary.publish.expect("publisher stats");
     eprintln!("publisher after the flood: {p:?}");
 }
+
+/// Issue 20, finding 1: other processes on the controller's own host (same IP, 200 other
+/// ports) send datagrams between the controller's measurements (after its first), 40 % of them valid
+/// measurements with a few bytes changed and counters far ahead of, just ahead of, equal to or
+/// behind the controller's. Source pinning keeps the session the controller's: every one of
+/// its measurements is answered, our own counter advances by exactly one per reply, no restart,
+/// and no other port ever receives a byte.
+#[test]
+fn other_ports_of_the_controller_host_cannot_disturb_the_session() {
+    let h = Daemon::start(valid(loopback_raw(None, None))).expect("daemon");
+    let krc = peer("127.0.0.1", h.fri_addr());
+    // Generous: a reply is expected for every measurement; only a host stall could delay it.
+    krc.set_read_timeout(Some(Duration::from_secs(5)))
+        .expect("timeout");
+    let others: Vec<UdpSocket> = (0..200).map(|_| peer("127.0.0.1", h.fri_addr())).collect();
+    let mut rng = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    // Five hostile datagrams per real one (the finding had 2.5: 20 000 against 8 000); the
+    // controller has started before the first of them.
+    let (cycles, per_cycle) = (4000u16, 5usize);
+    let mut last_own: Option<u16> = None;
+    let mut hostile = 0u64;
+    for k in 0..cycles {
+        let seq = 1000 + k;
+        let reply = exchange(&krc, &msr(seq)).expect("every controller measurement is answered");
+        assert_eq!(reply.refl_seq, seq);
+        if let Some(prev) = last_own {
+            assert_eq!(
+                reply.send_seq,
+                prev.wrapping_add(1),
+                "our own counter jumped at seq {seq}"
+            );
+        }
+        last_own = Some(reply.send_seq);
+        for _ in 0..per_cycle {
+            let r = next();
+            let s = &others[(r % 200) as usize];
+            let datagram = if (r >> 8) % 10 < 4 {
+                // A valid measurement with a counter around the controller's and a few bytes
+                // of payload changed.
+                let off = [1u16, 2, 3, 0, 65_535, 65_534, 500, 30_000][((r >> 16) % 8) as usize];
+                let mut d = msr(seq.wrapping_add(off));
+                for j in 0..3 {
+                    let at = 8 + ((r >> (24 + 8 * j)) as usize % 120);
+                    d[at] ^= 0x01; // KRL reals/ints: still a valid measurement
+                }
+                d.to_vec()
+            } else {
+                let len = [1usize, 8, 100, 376, 915, 917, 1500][((r >> 16) % 7) as usize];
+                vec![(r >> 32) as u8; len]
+            };
+            s.send(&datagram).expect("send");
+            hostile += 1;
+        }
+    }
+    // One more real measurement: the daemon has handled every hostile datagram before it.
+    let last = exchange(&krc, &msr(1000 + cycles)).expect("answered");
+    assert_eq!(last.send_seq, last_own.unwrap().wrapping_add(1));
+    // No other port ever received anything.
+    let mut buf = [0u8; 2048];
+    for s in &others {
+        s.set_nonblocking(true).expect("nonblocking");
+        assert!(s.recv(&mut buf).is_err(), "another port was answered");
+    }
+    let snap = h.telemetry().snapshot();
+    assert_eq!(snap.fri.other_source, hostile);
+    assert_eq!(snap.fri.accepted, u64::from(cycles) + 1);
+    assert_eq!(snap.fri.replied, u64::from(cycles) + 1);
+    assert_eq!(snap.fri.rejected, 0, "another source's junk was parsed");
+    assert_eq!(snap.sequence.restarts, 0);
+    assert_eq!(snap.sequence.gaps, 0);
+    assert_eq!(
+        snap.fri.controller,
+        Some(krc.local_addr().unwrap().to_string())
+    );
+    assert_eq!(snap.fri.datagrams, u64::from(cycles) + 1 + hostile);
+    assert!(h.shutdown().failures.is_empty());
+}
+
+/// A genuine controller restart from a new port after silence is still taken up: once the
+/// watchdog has declared the old source lost, the new one is a new session (one restart).
+#[test]
+fn a_restarted_controller_on_a_new_port_is_taken_up_after_silence() {
+    let h = Daemon::start(valid(loopback_raw(None, None))).expect("daemon");
+    let old = peer("127.0.0.1", h.fri_addr());
+    let new = peer("127.0.0.1", h.fri_addr());
+    for k in 0..20 {
+        assert_eq!(exchange(&old, &msr(k)).map(|r| r.refl_seq), Some(k));
+    }
+    // While the old one is alive the new port is another source.
+    assert!(exchange(&new, &msr(0)).is_none());
+    // Silence; wait for the watchdog (3 periods of 10 ms) on the daemon's own time, however
+    // long this host stalls.
+    let lost = &h.telemetry().fri.session.lost;
+    let mut waited = 0;
+    while lost.load(Relaxed) == 0 {
+        std::thread::sleep(Duration::from_millis(10));
+        waited += 1;
+        assert!(waited < 3000, "the watchdog never fired");
+    }
+    let reply = exchange(&new, &msr(7)).expect("the restarted controller is answered");
+    assert_eq!(reply.refl_seq, 7);
+    assert!(
+        exchange(&old, &msr(20)).is_none(),
+        "the old port is answered"
+    );
+    let snap = h.telemetry().snapshot();
+    assert_eq!(snap.sequence.restarts, 1);
+    assert_eq!(snap.fri.other_source, 2);
+    assert_eq!(
+        snap.fri.controller,
+        Some(new.local_addr().unwrap().to_string())
+    );
+    assert!(h.shutdown().failures.is_empty());
+}
+
+/// `fri.controller` pins the session to one IP:port for good: nothing else is taken up, not
+/// even after silence.
+#[test]
+fn a_pinned_controller_is_never_replaced() {
+    let krc = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let mut raw = loopback_raw(None, None);
+    raw.fri.allow = Some(vec!["127.0.0.0/8".to_owned()]);
+    raw.fri.controller = Some(krc.local_addr().unwrap().to_string());
+    let h = Daemon::start(valid(raw)).expect("daemon");
+    krc.connect(h.fri_addr()).expect("connect");
+    krc.set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    let other = peer("127.0.0.1", h.fri_addr());
+    // Before the pinned one ever sent: refused.
+    assert!(exchange(&other, &msr(1)).is_none());
+    assert_eq!(exchange(&krc, &msr(2)).map(|r| r.refl_seq), Some(2));
+    let lost = &h.telemetry().fri.session.lost;
+    let mut waited = 0;
+    while lost.load(Relaxed) == 0 {
+        std::thread::sleep(Duration::from_millis(10));
+        waited += 1;
+        assert!(waited < 3000, "the watchdog never fired");
+    }
+    assert!(
+        exchange(&other, &msr(3)).is_none(),
+        "lost, and still not taken up"
+    );
+    assert_eq!(exchange(&krc, &msr(4)).map(|r| r.refl_seq), Some(4));
+    assert_eq!(h.telemetry().fri.other_source.load(Relaxed), 2);
+    assert!(h.shutdown().failures.is_empty());
+}

@@ -305,6 +305,39 @@ fn spawn_classifier(
     Ok(thread)
 }
 
+/// Logs datagrams refused as `other_source` (source pinning) at most once per
+/// [`OtherSourceLog::EVERY`], with how many since the last line: a flood from another port can
+/// never flood the log, and the FRI thread never logs.
+#[derive(Debug, Default)]
+struct OtherSourceLog {
+    logged: u64,
+    last_ns: Option<u64>,
+}
+
+impl OtherSourceLog {
+    const EVERY: Duration = Duration::from_secs(10);
+
+    fn tick(&mut self, t: &Telemetry, now_ns: u64) {
+        let n = t.fri.other_source.load(Ordering::Relaxed);
+        let due = self
+            .last_ns
+            .is_none_or(|at| now_ns.saturating_sub(at) >= Self::EVERY.as_nanos() as u64);
+        if n > self.logged && due {
+            let show =
+                |a: Option<SocketAddr>| a.map_or_else(|| "none".to_owned(), |a| a.to_string());
+            tracing::warn!(
+                dropped = n - self.logged,
+                total = n,
+                controller = %show(t.fri.peer.load()),
+                last_from = %show(t.fri.last_other_source.load()),
+                "FRI datagrams from a source other than the session's controller dropped unanswered"
+            );
+            self.logged = n;
+            self.last_ns = Some(now_ns);
+        }
+    }
+}
+
 /// The telemetry thread: merges latency histograms, copies the publisher's figures, logs the
 /// status line.
 fn spawn_telemetry(
@@ -318,10 +351,12 @@ fn spawn_telemetry(
     let name = "contactd-telemetry";
     let h = spawn_named(name, move || -> Ended {
         let mut last_status = clock::mono_ns();
+        let mut other = OtherSourceLog::default();
         while !stop.load(Ordering::Relaxed) {
             std::thread::park_timeout(Duration::from_millis(50));
             drain.drain_into(&t);
             t.set_publish(publisher.stats());
+            other.tick(&t, clock::mono_ns());
             if let Some(iv) = status_interval {
                 let now = clock::mono_ns();
                 if now.saturating_sub(last_status) >= iv.as_nanos() as u64 {
@@ -356,6 +391,7 @@ fn spawn_fri(
         session: Session::new(SessionConfig {
             watchdog_cycles: cfg.fri.watchdog_cycles,
             cmd_flags: cfg.fri.cmd_flags,
+            controller: cfg.fri.controller,
             ..SessionConfig::default()
         }),
         tx,

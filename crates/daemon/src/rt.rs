@@ -9,7 +9,10 @@
 //!   before any other work; the time from receive to reply-sent is recorded.
 //! - Every datagram is counted once by outcome: rejected (by [`RejectReason`]), duplicate,
 //!   reordered, or fresh (first / next / gap / restart), so the counters add up exactly.
-//!   Datagrams from sources off the allow-list are dropped by the socket and counted there.
+//!   Datagrams from sources off the allow-list are dropped by the socket and counted there;
+//!   datagrams from an allowed source that is not the session's controller
+//!   (`Session::admit`, source pinning) are dropped before parsing, unanswered, and counted as
+//!   `other_source` (logged, rate-limited, by the telemetry thread, never here).
 //! - Then a [`WrenchSample`] goes into the ring; a full ring drops it and counts the drop
 //!   (never blocks). The watchdog (`Session::poll_timeout`) pushes a `CONTROLLER_LOST` marker
 //!   after `watchdog_cycles` silent periods; a restarted controller is simply a new session
@@ -106,6 +109,8 @@ pub struct RtLoop<C: Clock> {
     overflowed: bool,
     last_hand_over_ns: u64,
     foreign_seen: u64,
+    /// The peer last stored in `counters.peer`.
+    shown_peer: Option<SocketAddr>,
 }
 
 impl<C: Clock> RtLoop<C> {
@@ -130,6 +135,7 @@ impl<C: Clock> RtLoop<C> {
             overflowed: false,
             last_hand_over_ns,
             foreign_seen: 0,
+            shown_peer: None,
         }
     }
 
@@ -208,6 +214,13 @@ impl<C: Clock> RtLoop<C> {
         let recv_realtime_ns = self.clock.realtime_ns();
         let c = &self.counters;
         c.datagrams.fetch_add(1, Relaxed);
+        // Source pinning before parsing: another sender's bytes never reach the session.
+        if !self.session.admit(from) {
+            c.other_source
+                .store(self.session.counters().other_source, Relaxed);
+            c.last_other_source.store(from);
+            return;
+        }
         let msr = match MsrRepr::parse(&self.rx_buf[..len.min(RECV_BUF)]) {
             Ok(m) => m,
             Err(e) => {
@@ -217,7 +230,9 @@ impl<C: Clock> RtLoop<C> {
             }
         };
         let now = std::time::Duration::from_nanos(recv_mono_ns);
-        let outcome = self.session.on_measurement(now, &msr);
+        let Some(outcome) = self.session.on_measurement_from(now, from, &msr) else {
+            return; // admitted above, so unreachable; nothing to answer either way
+        };
         // Answer first: nothing else happens between the session step and the send.
         let mut reply_mono_ns = 0;
         if let Some(n) = self.session.poll_transmit(now, &mut self.tx_buf) {
@@ -232,6 +247,10 @@ impl<C: Clock> RtLoop<C> {
                     c.reply_errors.fetch_add(1, Relaxed);
                 }
             }
+        }
+        if self.shown_peer != Some(from) {
+            self.counters.peer.store(from);
+            self.shown_peer = Some(from);
         }
         let mut fl = self.drain_events();
         if !outcome.is_fresh() {

@@ -16,6 +16,7 @@
 //!   threads and may allocate.
 
 use std::collections::BTreeMap;
+use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 
@@ -61,6 +62,13 @@ pub struct FriCounters {
     pub rejected_by_reason: [AtomicU64; REJECT_SLOTS],
     /// Datagrams from a source outside `fri.allow` (dropped unanswered).
     pub foreign: AtomicU64,
+    /// Datagrams from an allowed source that is not the session's controller (dropped
+    /// unparsed and unanswered; the session's own `other_source` count, copied).
+    pub other_source: AtomicU64,
+    /// The controller's source, once taken up.
+    pub peer: SourceCell,
+    /// The source of the last datagram refused as `other_source`.
+    pub last_other_source: SourceCell,
     /// Receive errors other than timeouts.
     pub recv_errors: AtomicU64,
     /// Samples dropped because the FRI → classifier ring was full.
@@ -78,6 +86,48 @@ pub struct FriCounters {
     rt_fifo_priority: AtomicU8,
     /// Pinned core + 1 (0 = not pinned).
     rt_cpu: AtomicU64,
+}
+
+/// A socket address in atomics, written by the FRI thread only when it changes (no lock, no
+/// allocation). A reader racing a change may see a mix of old and new for one read; it is
+/// shown to people and never decides anything.
+#[derive(Debug, Default)]
+pub struct SourceCell {
+    ip_hi: AtomicU64,
+    ip_lo: AtomicU64,
+    /// Port in the low 16 bits, bit 16 set for IPv6, bit 17 set once written.
+    meta: AtomicU64,
+}
+
+impl SourceCell {
+    /// Stores `a` (IPv4-mapped IPv6 folded to IPv4).
+    #[inline]
+    pub fn store(&self, a: SocketAddr) {
+        let (bits, v6) = match a.ip().to_canonical() {
+            IpAddr::V4(v4) => (u128::from(u32::from(v4)), 0),
+            IpAddr::V6(v6) => (u128::from(v6), 1u64 << 16),
+        };
+        self.ip_hi.store((bits >> 64) as u64, Relaxed);
+        self.ip_lo.store(bits as u64, Relaxed);
+        self.meta
+            .store(u64::from(a.port()) | v6 | (1 << 17), Relaxed);
+    }
+
+    /// The address stored, if any.
+    pub fn load(&self) -> Option<SocketAddr> {
+        let meta = self.meta.load(Relaxed);
+        if meta & (1 << 17) == 0 {
+            return None;
+        }
+        let bits =
+            (u128::from(self.ip_hi.load(Relaxed)) << 64) | u128::from(self.ip_lo.load(Relaxed));
+        let ip = if meta & (1 << 16) != 0 {
+            IpAddr::V6(Ipv6Addr::from(bits))
+        } else {
+            IpAddr::V4(Ipv4Addr::from(bits as u32))
+        };
+        Some(SocketAddr::new(ip, meta as u16))
+    }
 }
 
 /// An atomic copy of `contactd_fri::session::SessionCounters`.
@@ -323,6 +373,16 @@ pub struct FriSnapshot {
     pub rejected_by_reason: BTreeMap<String, u64>,
     /// Datagrams from sources off `fri.allow`.
     pub foreign: u64,
+    /// Datagrams from an allowed source that is not the session's controller (another port or
+    /// host while the controller is alive, or anything but `fri.controller` when pinned).
+    #[serde(default)]
+    pub other_source: u64,
+    /// The controller's source (`ip:port`), once one was taken up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
+    /// The source of the last datagram counted in `other_source`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_other_source: Option<String>,
     /// Receive errors other than timeouts.
     pub recv_errors: u64,
     /// `replied / accepted` (1 before the first measurement).
@@ -496,6 +556,9 @@ impl Telemetry {
                 rejected: g(&f.rejected),
                 rejected_by_reason: self.rejected_by_reason(),
                 foreign: g(&f.foreign),
+                other_source: g(&f.other_source),
+                controller: f.peer.load().map(|a| a.to_string()),
+                last_other_source: f.last_other_source.load().map(|a| a.to_string()),
                 recv_errors: g(&f.recv_errors),
                 answer_rate: self.answer_rate(),
             },
@@ -573,7 +636,7 @@ impl Telemetry {
         let (f, q, r, lat) = (&s.fri, &s.sequence, &s.rings, &s.latency_ns.reply);
         tracing::info!(
             target: "contactd::status",
-            "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign | seq: {} gaps ({} missing), \
+            "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign, {} other source | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
              drops fri/pub/rec {}/{}/{} | {} subscribers | {} recorded",
             f.datagrams,
@@ -581,6 +644,7 @@ impl Telemetry {
             f.answer_rate,
             f.rejected,
             f.foreign,
+            f.other_source,
             q.gaps,
             q.missing,
             q.duplicates,

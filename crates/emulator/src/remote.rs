@@ -113,7 +113,7 @@ pub fn spawn_min_remote(
         // Deep on purpose (the kernel caps it at rmem_max): the tests compare counts exactly,
         // and a stalled thread on a loaded test machine must not lose datagrams in the kernel.
         recv_buffer_size: Some(1 << 20),
-        allow: cfg.allow.clone(),
+        allow: cfg.allow.iter().map(|ip| (*ip).into()).collect(),
         ..SocketOptions::default()
     };
     let socket = FriSocket::bind(bind, &opts).map_err(|source| EmulatorError::Socket {

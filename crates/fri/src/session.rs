@@ -45,6 +45,27 @@
 //! and reported but change nothing else and are not answered (a newer one already was).
 //! A late datagram that filled a gap does not reduce `missing` (it arrived too late to use).
 //!
+//! # Source pinning (`docs/fri-protocol.md` §1)
+//!
+//! A session belongs to one source, IP address and UDP port (IPv4-mapped IPv6 compares equal
+//! to its IPv4 form). Call [`Session::admit`] with each datagram's source *before* parsing it:
+//!
+//! | session | source | `admit` |
+//! |---|---|---|
+//! | `controller` pinned in the config | that address | true |
+//! | `controller` pinned in the config | any other | false |
+//! | no peer yet, or the peer was declared lost ([`Event::ControllerLost`]) | any | true |
+//! | peer alive | the peer | true |
+//! | peer alive | any other | false |
+//!
+//! A refused datagram is counted in [`SessionCounters::other_source`] (its source kept in
+//! [`Session::last_other_source`]) and must be dropped unparsed and unanswered: a reply goes to
+//! whoever sent, so answering a second sender would advance our own counter between two
+//! replies to the real controller, and letting its counter into the session could restart it.
+//! [`Session::on_measurement_from`] takes the source up as the peer; a source different from a
+//! lost peer is a new controller and always starts with [`Accepted::Restart`], whatever its
+//! counter. [`Session::on_measurement`] ignores sources (for callers that have only one).
+//!
 //! # Reply rules
 //!
 //! Each reply carries `reflSeqCount = msr.sendSeqCount` of the measurement answered, our own
@@ -61,6 +82,7 @@
 //! overflow is counted in [`SessionCounters::events_dropped`]). No panics on any input.
 
 use core::fmt;
+use core::net::SocketAddr;
 use core::time::Duration;
 
 use crate::wire::{
@@ -92,6 +114,10 @@ pub struct SessionConfig {
     pub fallback_period: Duration,
     /// Stiffness/damping sent when not commanding (valid values, so the KRC accepts them).
     pub default_gains: Gains,
+    /// The one controller source (IP and port) this session ever takes up; `None` = the first
+    /// source that sends a valid measurement, and after [`Event::ControllerLost`] the next one
+    /// (see "Source pinning" in the module doc).
+    pub controller: Option<SocketAddr>,
 }
 
 impl Default for SessionConfig {
@@ -105,6 +131,7 @@ impl Default for SessionConfig {
             reorder_window: 100,
             fallback_period: Duration::from_millis(10),
             default_gains: Gains::default(),
+            controller: None,
         }
     }
 }
@@ -339,6 +366,9 @@ pub struct SessionCounters {
     pub flag_refusals: u64,
     /// Events dropped because the queue was full.
     pub events_dropped: u64,
+    /// Datagrams refused by [`Session::admit`]: from another source than the session's
+    /// controller (never parsed into the session, never answered).
+    pub other_source: u64,
 }
 
 /// Fixed-capacity FIFO; drops the newest on overflow (keeps order of what it has).
@@ -397,6 +427,15 @@ pub struct Session {
     command: Option<Command>,
     state: FriState,
     quality: FriQuality,
+    /// The controller's source, once one was taken up (always the pinned one if pinned).
+    peer: Option<SocketAddr>,
+    last_other_source: Option<SocketAddr>,
+}
+
+/// Compares two sources with IPv4-mapped IPv6 folded to IPv4 (a dual-stack socket reports an
+/// IPv4 sender as `::ffff:a.b.c.d`).
+fn same_source(a: SocketAddr, b: SocketAddr) -> bool {
+    a.port() == b.port() && a.ip().to_canonical() == b.ip().to_canonical()
 }
 
 impl Session {
@@ -419,7 +458,56 @@ impl Session {
             command: None,
             state: FriState::Off,
             quality: FriQuality::Unacceptable,
+            peer: cfg.controller,
+            last_other_source: None,
         }
+    }
+
+    /// Whether a datagram from `from` may be parsed into this session (module doc, "Source
+    /// pinning"). A refused one is counted in [`SessionCounters::other_source`]; drop it
+    /// without parsing or answering it.
+    pub fn admit(&mut self, from: SocketAddr) -> bool {
+        let ok = match (self.cfg.controller, self.peer) {
+            (Some(pinned), _) => same_source(pinned, from),
+            (None, None) => true,
+            (None, Some(peer)) => self.lost || same_source(peer, from),
+        };
+        if !ok {
+            self.counters.other_source += 1;
+            self.last_other_source = Some(from);
+        }
+        ok
+    }
+
+    /// [`Session::on_measurement`] for a measurement from `from`: `None` (counted in
+    /// [`SessionCounters::other_source`], nothing else changed) if [`Session::admit`] refuses
+    /// the source. A source other than the previous peer is taken up as a new controller:
+    /// [`Accepted::Restart`] whatever its counter.
+    pub fn on_measurement_from(
+        &mut self,
+        now: Duration,
+        from: SocketAddr,
+        msr: &MsrRepr,
+    ) -> Option<Accepted> {
+        if !self.admit(from) {
+            return None;
+        }
+        let new_source = self.peer.is_some_and(|p| !same_source(p, from));
+        self.peer = Some(from);
+        Some(self.measurement(now, msr, new_source))
+    }
+
+    /// The controller's source: the pinned one, else the source taken up last (`None` before
+    /// the first measurement from [`Session::on_measurement_from`]).
+    #[must_use]
+    pub const fn peer(&self) -> Option<SocketAddr> {
+        self.peer
+    }
+
+    /// The source of the last datagram [`Session::admit`] refused.
+    #[must_use]
+    pub const fn last_other_source(&self) -> Option<SocketAddr> {
+        self.last_other_source
     }
 
     fn push(&mut self, e: Event) {
@@ -430,11 +518,21 @@ impl Session {
 
     /// Feeds one validated measurement received at `now`. Classifies its counter (module doc),
     /// and for a fresh one updates state/quality, emits events and arms one reply.
+    /// Sources are not looked at: use [`Session::on_measurement_from`] when datagrams can come
+    /// from more than one.
     pub fn on_measurement(&mut self, now: Duration, msr: &MsrRepr) -> Accepted {
+        self.measurement(now, msr, false)
+    }
+
+    fn measurement(&mut self, now: Duration, msr: &MsrRepr, new_source: bool) -> Accepted {
         self.counters.received += 1;
         let seq = msr.send_seq;
         let outcome = match &self.last {
             None => Accepted::First,
+            // Another source than the lost peer is another controller session.
+            Some(last) if new_source => Accepted::Restart {
+                previous: last.send_seq,
+            },
             Some(last) => self.classify(last.send_seq, seq),
         };
         match outcome {

@@ -1,11 +1,16 @@
 //! A thin UDP layer for the FRI port (socket2 for the options, `std::net::UdpSocket` for I/O).
 //!
 //! No protocol decisions here: bind, receive into the caller's fixed buffer with a timeout,
-//! send, and drop datagrams from addresses outside an optional allow-list. The only place in
-//! the crate that performs I/O. `recv` and `send_to` do not allocate.
+//! send, and drop datagrams from addresses outside an optional allow-list of networks. The
+//! only place in the crate that performs I/O. `recv` and `send_to` do not allocate.
+//!
+//! The allow-list filters by IP network only; which port of an allowed host is the controller
+//! is the session's decision (`Session::admit`, "Source pinning").
 
 use std::io;
 use std::net::{IpAddr, SocketAddr, UdpSocket};
+
+pub use ipnet::IpNet;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -30,8 +35,9 @@ pub struct SocketOptions {
     pub priority: Option<u32>,
     /// IP TOS byte for replies (IPv4 `IP_TOS`, IPv6 traffic class); `0xb8` = DSCP EF.
     pub tos: Option<u32>,
-    /// Accept datagrams only from these controller IPs; empty = accept all.
-    pub allow: Vec<IpAddr>,
+    /// Accept datagrams only from these networks (a single address is a /32 or /128); empty =
+    /// accept all. IPv4-mapped IPv6 sources are matched in their IPv4 form.
+    pub allow: Vec<IpNet>,
 }
 
 impl Default for SocketOptions {
@@ -47,11 +53,35 @@ impl Default for SocketOptions {
     }
 }
 
+/// Whether `ip` lies in one of `allow` (empty = every address). Both sides in canonical form:
+/// a dual-stack socket (`[::]`) reports an IPv4 controller as `::ffff:a.b.c.d`, which must match
+/// an IPv4 entry. No allocation.
+#[must_use]
+pub fn allowed(allow: &[IpNet], ip: IpAddr) -> bool {
+    let ip = ip.to_canonical();
+    allow.is_empty()
+        || allow.iter().any(|n| match (n, ip) {
+            // An IPv4-mapped IPv6 entry (::ffff:10.0.0.0/104) covers IPv4 sources too.
+            (IpNet::V6(v6), IpAddr::V4(v4)) => v6.contains(&v4.to_ipv6_mapped()),
+            _ => n.contains(&ip),
+        })
+}
+
+/// Parses one allow-list entry: a network in CIDR notation (`10.0.0.0/24`, `fd00::/8`) or a
+/// single address (`192.168.0.10`, `::1`). `None` if it is neither.
+#[must_use]
+pub fn parse_network(text: &str) -> Option<IpNet> {
+    let t = text.trim();
+    t.parse::<IpNet>()
+        .ok()
+        .or_else(|| t.parse::<IpAddr>().ok().map(IpNet::from))
+}
+
 /// The bound FRI socket.
 #[derive(Debug)]
 pub struct FriSocket {
     socket: UdpSocket,
-    allow: Vec<IpAddr>,
+    allow: Vec<IpNet>,
     foreign_dropped: AtomicU64,
 }
 
@@ -100,8 +130,7 @@ impl FriSocket {
             Ok((n, from)) => {
                 // Canonical forms on both sides: a dual-stack socket (`[::]`) reports an IPv4
                 // controller as ::ffff:a.b.c.d, which must match an IPv4 allow-list entry.
-                let ip = from.ip().to_canonical();
-                if self.allow.is_empty() || self.allow.iter().any(|a| a.to_canonical() == ip) {
+                if allowed(&self.allow, from.ip()) {
                     Ok(Some((n, from)))
                 } else {
                     self.foreign_dropped.fetch_add(1, Ordering::Relaxed);
@@ -140,7 +169,7 @@ impl FriSocket {
 
     /// The allow-list (empty = all).
     #[must_use]
-    pub fn allow_list(&self) -> &[IpAddr] {
+    pub fn allow_list(&self) -> &[IpNet] {
         &self.allow
     }
 

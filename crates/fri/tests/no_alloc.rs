@@ -4,7 +4,7 @@
 //! The only test in this binary; allocations are counted per thread (a thread-local switch), so
 //! the test harness's own threads cannot disturb the count.
 
-use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
 use std::time::Duration;
 
 use contactd_fri::session::{Session, SessionConfig};
@@ -23,7 +23,7 @@ fn cycle_path_allocates_nothing() {
         localhost,
         &SocketOptions {
             read_timeout: Some(Duration::from_secs(2)),
-            allow: vec![Ipv4Addr::LOCALHOST.into()],
+            allow: vec![IpAddr::V4(Ipv4Addr::LOCALHOST).into()],
             ..SocketOptions::default()
         },
     )
@@ -32,6 +32,9 @@ fn cycle_path_allocates_nothing() {
     let krc = UdpSocket::bind(localhost).unwrap();
     krc.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
     let mut session = Session::new(SessionConfig::default());
+    // A second sender on the controller's host (another port): refused by `admit`.
+    let intruder = UdpSocket::bind(localhost).unwrap();
+    let mut intruders = 0u64;
 
     let mut msr = MsrRepr::default();
     let mut msr_buf = [0u8; MSR_LEN];
@@ -55,13 +58,22 @@ fn cycle_path_allocates_nothing() {
         };
         msr.set_wrench([i as f32, 0.0, 0.0, 0.0, 0.0, 1.0]);
         msr.emit(&mut msr_buf);
+        if i % 7 == 3 {
+            intruder.send_to(&msr_buf, to).unwrap();
+        }
         krc.send_to(&msr_buf, to).unwrap();
 
-        // Remote side: the real cycle.
+        // Remote side: the real cycle (the intruder's datagram, sent first, is refused unparsed).
         let now = Duration::from_millis(u64::from(i));
-        let (n, from) = fri.recv(&mut rx).unwrap().unwrap();
+        let (n, from) = loop {
+            let (n, from) = fri.recv(&mut rx).unwrap().unwrap();
+            if session.admit(from) {
+                break (n, from);
+            }
+            intruders += 1;
+        };
         let parsed = MsrRepr::parse(&rx[..n]).unwrap();
-        let accepted = session.on_measurement(now, &parsed);
+        let accepted = session.on_measurement_from(now, from, &parsed).unwrap();
         if let Some(len) = session.poll_transmit(now, &mut tx) {
             fri.send_to(&tx[..len], from).unwrap();
             replies += 1;
@@ -92,4 +104,10 @@ fn cycle_path_allocates_nothing() {
     assert!(replies > 1900);
     assert!(session.counters().duplicates >= 40);
     assert!(session.counters().gaps >= 40);
+    assert!(
+        intruders > 250,
+        "the other source was exercised ({intruders})"
+    );
+    assert_eq!(session.counters().other_source, intruders);
+    assert_eq!(session.counters().restarts, 0);
 }

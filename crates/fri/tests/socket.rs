@@ -80,7 +80,7 @@ fn recv_times_out_with_none() {
 #[test]
 fn allow_list_drops_and_counts_foreign_datagrams() {
     let fri = bind(&SocketOptions {
-        allow: vec![IpAddr::V4(Ipv4Addr::new(192, 168, 0, 150))],
+        allow: vec![IpAddr::V4(Ipv4Addr::new(192, 168, 0, 150)).into()],
         ..opts()
     });
     assert_eq!(fri.allow_list().len(), 1);
@@ -95,7 +95,7 @@ fn allow_list_drops_and_counts_foreign_datagrams() {
     assert_eq!(fri.foreign_dropped(), 2);
 
     let fri = bind(&SocketOptions {
-        allow: vec![LOCAL],
+        allow: vec![LOCAL.into()],
         ..opts()
     });
     krc.send_to(&buf, fri.local_addr().unwrap()).unwrap();
@@ -111,7 +111,7 @@ fn allow_list_matches_ipv4_mapped_sources_on_a_dual_stack_socket() {
     let fri = FriSocket::bind(
         "[::]:0".parse().unwrap(),
         &SocketOptions {
-            allow: vec![LOCAL],
+            allow: vec![LOCAL.into()],
             ..opts()
         },
     )

@@ -42,6 +42,14 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     super::terminal::init_tracing();
     let cfg = load_config(&args)?;
+    if cfg.fri().allow.is_empty() {
+        tracing::warn!(
+            listen = %cfg.fri().listen,
+            "fri.allow is empty: any host that can reach the FRI port may send measurements \
+             (the first source is taken up as the controller); list the controller's network in \
+             fri.allow, or pin it with fri.controller = \"IP:PORT\""
+        );
+    }
     let shutdown = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&shutdown))
@@ -105,8 +113,8 @@ pub fn render_summary(summary: &Summary) -> String {
     let (fri, seq, r, l) = (&s.fri, &s.sequence, &s.rings, &s.latency_ns.reply);
     let mut out = String::new();
     out.push_str(&format!(
-        "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign\n",
-        fri.datagrams, fri.accepted, fri.replied, fri.answer_rate, fri.rejected, fri.foreign
+        "FRI: {} datagrams, {} measurements, {} answered (answer rate {:.4}), {} rejected, {} foreign, {} other source\n",
+        fri.datagrams, fri.accepted, fri.replied, fri.answer_rate, fri.rejected, fri.foreign, fri.other_source
     ));
     out.push_str(&format!(
         "sequence: {} gaps ({} missing), {} duplicates, {} reordered, {} restarts; {} controller lost, {} fallbacks to MON\n",

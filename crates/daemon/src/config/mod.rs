@@ -14,7 +14,9 @@
 mod error;
 pub mod publish;
 
-use std::net::{IpAddr, SocketAddr};
+use std::net::SocketAddr;
+
+use contactd_fri::socket::IpNet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -66,6 +68,9 @@ pub struct RawFri {
     /// `fri.allow`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub allow: Option<Vec<String>>,
+    /// `fri.controller`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
     /// `fri.recv_timeout_ms`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recv_timeout_ms: Option<i64>,
@@ -163,8 +168,11 @@ pub struct RawTelemetry {
 pub struct FriConfig {
     /// Where to bind (default `0.0.0.0:49938`).
     pub listen: SocketAddr,
-    /// Controller IPs accepted; empty = any source.
-    pub allow: Vec<IpAddr>,
+    /// Source networks accepted (CIDR; a bare address is a /32 or /128); empty = any source.
+    pub allow: Vec<IpNet>,
+    /// The one controller source (IP:port) the session takes up; `None` = the first source
+    /// that sends, and after a watchdog loss the next one.
+    pub controller: Option<SocketAddr>,
     /// Longest blocking receive, bounding shutdown latency (1..=1000 ms, default 100).
     pub recv_timeout: Duration,
     /// Silent cycles before "controller lost" (1..=100, default 3).
@@ -281,6 +289,7 @@ impl Default for FriConfig {
         FriConfig {
             listen: SocketAddr::from(([0, 0, 0, 0], contactd_fri::DEFAULT_PORT)),
             allow: Vec::new(),
+            controller: None,
             recv_timeout: Duration::from_millis(DEFAULT_RECV_TIMEOUT_MS as u64),
             watchdog_cycles: DEFAULT_WATCHDOG_CYCLES as u32,
             truth_phase_slot: DEFAULT_TRUTH_SLOT as u8,
@@ -394,7 +403,8 @@ impl Config {
         RawConfig {
             fri: RawFri {
                 listen: Some(f.listen.to_string()),
-                allow: Some(f.allow.iter().map(IpAddr::to_string).collect()),
+                allow: Some(f.allow.iter().map(IpNet::to_string).collect()),
+                controller: f.controller.map(|a| a.to_string()),
                 recv_timeout_ms: Some(f.recv_timeout.as_millis() as i64),
                 watchdog_cycles: Some(i64::from(f.watchdog_cycles)),
                 truth_phase_slot: Some(i64::from(f.truth_phase_slot)),
@@ -479,15 +489,35 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
     })?;
     let mut allow = Vec::new();
     for (i, a) in f.allow.unwrap_or_default().iter().enumerate() {
-        let ip: IpAddr = a.parse().map_err(|_| {
+        let net = contactd_fri::socket::parse_network(a).ok_or_else(|| {
             invalid(
                 &format!("fri.allow[{i}]"),
                 format!("{a:?}"),
-                "expected an IP address, e.g. \"192.168.0.10\"",
+                "expected an IP address or a network in CIDR notation, e.g. \"192.168.0.10\" or \"10.0.0.0/24\"",
             )
         })?;
-        allow.push(ip);
+        allow.push(net);
     }
+    let controller = match &f.controller {
+        None => None,
+        Some(text) => {
+            let a: SocketAddr = text.trim().parse().map_err(|_| {
+                invalid(
+                    "fri.controller",
+                    format!("{text:?}"),
+                    "expected the controller's IP:PORT, e.g. \"192.168.0.10:49001\" (or omit the key)",
+                )
+            })?;
+            if !contactd_fri::socket::allowed(&allow, a.ip()) {
+                return Err(invalid(
+                    "fri.controller",
+                    format!("{text:?}"),
+                    "is outside fri.allow: no datagram of it would ever arrive",
+                ));
+            }
+            Some(a)
+        }
+    };
     let recv_timeout_ms = int_in(
         "fri.recv_timeout_ms",
         f.recv_timeout_ms,
@@ -618,6 +648,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         fri: FriConfig {
             listen,
             allow,
+            controller,
             recv_timeout: Duration::from_millis(recv_timeout_ms as u64),
             watchdog_cycles: watchdog_cycles as u32,
             truth_phase_slot: truth_phase_slot as u8,
@@ -708,6 +739,33 @@ mod tests {
             msg.contains("fri.allow[1]") && msg.contains("nope"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn allow_takes_networks_and_addresses_and_controller_is_checked() {
+        let c = Config::from_toml_str(
+            "[fri]\nallow = [\"10.0.0.0/24\", \"192.168.0.10\", \"fd00::/8\", \"::1\"]\ncontroller = \"10.0.0.7:49001\"\n",
+            "t",
+        )
+        .unwrap();
+        let shown: Vec<String> = c.fri.allow.iter().map(ToString::to_string).collect();
+        assert_eq!(
+            shown,
+            ["10.0.0.0/24", "192.168.0.10/32", "fd00::/8", "::1/128"]
+        );
+        assert_eq!(c.fri.controller, Some("10.0.0.7:49001".parse().unwrap()));
+        // The effective config round-trips.
+        assert_eq!(Config::from_raw(c.to_raw()).unwrap(), c);
+        let e = Config::from_toml_str("[fri]\nallow = [\"10.0.0.0/33\"]\n", "t").unwrap_err();
+        assert!(e.to_string().contains("fri.allow[0]"), "{e}");
+        let e = Config::from_toml_str("[fri]\ncontroller = \"10.0.0.7\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("fri.controller"), "{e}");
+        let e = Config::from_toml_str(
+            "[fri]\nallow = [\"10.0.0.0/24\"]\ncontroller = \"10.0.1.7:1\"\n",
+            "t",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("outside fri.allow"), "{e}");
     }
 
     #[test]
