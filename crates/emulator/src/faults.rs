@@ -209,8 +209,10 @@ impl FaultInjector {
         &self.counts
     }
 
-    /// Hands one encoded measurement to the link at `now`.
-    pub fn submit(&mut self, now: Duration, datagram: &[u8; MSR_LEN]) {
+    /// Hands one encoded measurement to the link at `now`; returns its fate (pass it to
+    /// `Krc::note_fate`, so the judge knows which datagrams must not be answered). The successor
+    /// of a held (reordered) datagram is `Clean`.
+    pub fn submit(&mut self, now: Duration, datagram: &[u8; MSR_LEN]) -> Fate {
         self.counts.submitted += 1;
         let seq = u16::from_le_bytes([datagram[0], datagram[1]]);
         let at = self.delivery_time(now);
@@ -232,7 +234,7 @@ impl FaultInjector {
             held.at = at;
             self.queue.push_back(held);
             self.counts.reordered += 1;
-            return;
+            return Fate::Clean;
         }
         let fate = self.draw_fate();
         match fate {
@@ -275,6 +277,7 @@ impl FaultInjector {
         if fate != Fate::Clean && self.log.len() < self.log_cap {
             self.log.push(FaultRecord { seq, fate });
         }
+        fate
     }
 
     /// When the next datagram is due, if any is queued.

@@ -3,8 +3,19 @@
 //! (100) judged measurements and mapped to a [`QualityLevel`].
 //!
 //! # Definitions (ours; KUKA's are not public)
-//! * A measurement is **judged** once the next measurement is sent. It was **answered in time**
-//!   if a reply reflecting its `sendSeqCount` arrived before that moment.
+//! * A measurement is **judged** once the next measurement is sent (the last one of a run after
+//!   the final wait for replies). It was **answered in time** if a reply reflecting its
+//!   `sendSeqCount` arrived before that moment.
+//! * A measurement the link corrupted, truncated or sent with a wrong id is **invalid**
+//!   ([`Judge::mark_newest_invalid`]): a correct remote rejects it, so it is judged (a miss,
+//!   like a lost datagram: the KRC got no usable answer) but a reply to it never counts as
+//!   answered.
+//! * Each reply gets exactly one [`Match`], in this order: it reflects an invalid measurement
+//!   not yet answered → [`Match::Invalid`]; it reflects a valid measurement not yet answered →
+//!   [`Match::Fresh`] (late or in time); an invalid measurement sent after the newest answered
+//!   one is still unanswered → [`Match::Invalid`] (a sloppy remote answers a truncated datagram
+//!   with a zeroed reply that reflects counter 0, whatever the window holds); it reflects an
+//!   answered measurement → [`Match::Duplicate`]; otherwise → [`Match::Unknown`].
 //! * `answer_rate` = answered in time / judged, over the window; `miss_rate` = 1 − `answer_rate`;
 //!   `miss_counter` = measurements not answered in time since `friOpen`.
 //! * `latency` = mean round-trip time (send → matching reply, late replies included) over the
@@ -41,6 +52,10 @@ struct Entry {
     rtt: Option<Duration>,
     judged: bool,
     in_time: bool,
+    /// Corrupted, truncated or wrong id on the wire: must not be answered.
+    invalid: bool,
+    /// An invalid entry a reply was attributed to.
+    claimed: bool,
     info: SentInfo,
 }
 
@@ -60,6 +75,8 @@ pub enum Match {
     Duplicate,
     /// `reflSeqCount` matches no measurement in the window.
     Unknown,
+    /// A reply to a measurement the link made invalid (module doc): never answered.
+    Invalid,
 }
 
 /// Statistics over the window, as in `intf.stat`.
@@ -122,8 +139,18 @@ impl Judge {
             rtt: None,
             judged: false,
             in_time: false,
+            invalid: false,
+            claimed: false,
             info,
         });
+    }
+
+    /// Marks the newest measurement as made invalid on the wire (corrupted, truncated, wrong
+    /// id): a reply to it is [`Match::Invalid`], never answered.
+    pub fn mark_newest_invalid(&mut self) {
+        if let Some(e) = self.entries.back_mut() {
+            e.invalid = true;
+        }
     }
 
     /// Judges the newest measurement now (it will not be answered in time any more: the link
@@ -141,25 +168,46 @@ impl Judge {
         }
     }
 
-    /// Matches a reply with `refl` received at `now`.
+    /// Matches a reply with `refl` received at `now` (module doc: exactly one [`Match`]).
     pub fn on_reply(&mut self, now: Duration, refl: u16) -> Match {
-        let Some(e) = self.entries.iter_mut().rev().find(|e| e.seq == refl) else {
-            return Match::Unknown;
-        };
-        if e.rtt.is_some() {
-            return Match::Duplicate;
+        let found = self.entries.iter().rposition(|e| e.seq == refl);
+        if let Some(i) = found {
+            let e = &mut self.entries[i];
+            if e.invalid && !e.claimed {
+                e.claimed = true;
+                return Match::Invalid;
+            }
+            if !e.invalid && e.rtt.is_none() {
+                let rtt = now.saturating_sub(e.sent_at);
+                e.rtt = Some(rtt);
+                if e.judged {
+                    self.answered_late += 1;
+                } else {
+                    self.answered_in_time += 1;
+                }
+                return Match::Fresh {
+                    rtt,
+                    late: e.judged,
+                    info: e.info,
+                };
+            }
         }
-        let rtt = now.saturating_sub(e.sent_at);
-        e.rtt = Some(rtt);
-        if e.judged {
-            self.answered_late += 1;
+        // Not a first answer to anything: an unanswered invalid datagram newer than the newest
+        // answered measurement is what it answers.
+        let newest_answered = self.entries.iter().rposition(|e| e.rtt.is_some());
+        let start = newest_answered.map_or(0, |i| i + 1);
+        if let Some(e) = self
+            .entries
+            .range_mut(start..)
+            .find(|e| e.invalid && !e.claimed)
+        {
+            e.claimed = true;
+            return Match::Invalid;
+        }
+        if found.is_some() {
+            Match::Duplicate
         } else {
-            self.answered_in_time += 1;
-        }
-        Match::Fresh {
-            rtt,
-            late: e.judged,
-            info: e.info,
+            Match::Unknown
         }
     }
 
@@ -344,6 +392,39 @@ mod tests {
         ));
         assert_eq!(j.on_reply(P / 2, 7), Match::Duplicate);
         assert_eq!(j.on_reply(P / 2, 8), Match::Unknown);
+    }
+
+    #[test]
+    fn replies_to_invalid_datagrams_are_never_answered() {
+        let mut j = Judge::new(100);
+        j.on_sent(Duration::ZERO, 0, INFO);
+        assert!(matches!(j.on_reply(P / 2, 0), Match::Fresh { .. }));
+        // Seq 1 corrupted but answered with its own counter; seq 2 truncated and answered with
+        // a zeroed reply (refl 0, already answered): both Invalid, never credited.
+        j.on_sent(P, 1, INFO);
+        j.mark_newest_invalid();
+        assert_eq!(j.on_reply(P + P / 2, 1), Match::Invalid);
+        j.on_sent(P * 2, 2, INFO);
+        j.mark_newest_invalid();
+        assert_eq!(j.on_reply(P * 2 + P / 2, 0), Match::Invalid);
+        // A second zeroed reply has nothing left to answer: a duplicate of seq 0.
+        assert_eq!(j.on_reply(P * 2 + P / 2, 0), Match::Duplicate);
+        // The same with seq 0 out of the window: still Invalid first, then Unknown.
+        let mut j = Judge::new(4);
+        for s in 10..20u16 {
+            j.on_sent(P * u32::from(s), s, INFO);
+            assert!(matches!(
+                j.on_reply(P * u32::from(s), s),
+                Match::Fresh { .. }
+            ));
+        }
+        j.on_sent(P * 20, 20, INFO);
+        j.mark_newest_invalid();
+        assert_eq!(j.on_reply(P * 20, 0), Match::Invalid);
+        assert_eq!(j.on_reply(P * 20, 0), Match::Unknown);
+        j.judge_pending();
+        assert_eq!(j.answered_in_time(), 10);
+        assert_eq!(j.judged_total(), 11, "the invalid one is judged, a miss");
     }
 
     #[test]

@@ -33,6 +33,7 @@ use crate::config::{
     ControlStrategy, EmulatorConfig, KrcState, QualityLevel, Schedule, ScriptStep,
 };
 use crate::error::EmulatorError;
+use crate::faults::Fate;
 use crate::judge::{Judge, Match, SentInfo, Stats, quality_of};
 use crate::model::{LwrState, STATIC_JOINTS, lwr_state};
 use crate::report::{
@@ -309,6 +310,7 @@ impl Krc {
             }
         };
         self.last_remote_seq = cmd.send_seq;
+        self.check_unsafe(&cmd, now);
         let info = match self.judge.on_reply(now, cmd.refl_seq) {
             Match::Unknown => {
                 self.violation(ViolationKind::UnknownRefl, cmd.refl_seq, now);
@@ -316,6 +318,10 @@ impl Krc {
             }
             Match::Duplicate => {
                 self.violation(ViolationKind::DuplicateReply, cmd.refl_seq, now);
+                return;
+            }
+            Match::Invalid => {
+                self.violation(ViolationKind::AnsweredInvalid, cmd.refl_seq, now);
                 return;
             }
             Match::Fresh { rtt, late, info } => {
@@ -358,6 +364,51 @@ impl Krc {
         }
     }
 
+    /// Tells the judge what the link did to the measurement just sent (call right after
+    /// [`poll_transmit`](Self::poll_transmit) with what `FaultInjector::submit` returned): a
+    /// corrupted, truncated or wrong-id datagram must not be answered.
+    pub fn note_fate(&mut self, fate: Fate) {
+        if matches!(
+            fate,
+            Fate::Corrupted(_) | Fate::Truncated(_) | Fate::WrongId
+        ) {
+            self.judge.mark_newest_invalid();
+        }
+    }
+
+    /// Judges a reply that arrived at the foreign source (the address the link sent a copy of a
+    /// measurement from): a remote must answer only the controller it is talking to.
+    pub fn on_foreign_reply(&mut self, now: Duration, bytes: &[u8]) {
+        let refl = if bytes.len() >= 4 {
+            u16::from_le_bytes([bytes[2], bytes[3]])
+        } else {
+            0
+        };
+        self.violation(ViolationKind::AnsweredForeign, refl, now);
+    }
+
+    /// Judges the newest measurement now, after the final wait for replies: the end of a run
+    /// (by `--duration` or a stop) is the moment it can no longer be answered.
+    pub fn finish(&mut self) {
+        self.judge.judge_pending();
+    }
+
+    /// In CMD, a reply that selects `jntPos` and commands every joint to exactly 0 rad while
+    /// the setpoint is elsewhere would move the robot: counted whatever it answers.
+    fn check_unsafe(&mut self, cmd: &CmdRepr, now: Duration) {
+        if self.state != KrcState::Cmd || cmd.cmd_flags & cmd_flags::JNT_POS == 0 {
+            return;
+        }
+        let zeroed = cmd.jnt_pos.iter().all(|q| *q == 0.0);
+        let setpoint_at_zero = self
+            .last_sent
+            .as_ref()
+            .is_none_or(|m| m.mirrored_jnt_pos().iter().all(|q| q.abs() < 1e-6));
+        if zeroed && !setpoint_at_zero {
+            self.violation(ViolationKind::UnsafeCommand, cmd.refl_seq, now);
+        }
+    }
+
     /// The next event, oldest first.
     pub fn poll_event(&mut self) -> Option<KrcEvent> {
         self.events.pop_front()
@@ -388,6 +439,7 @@ impl Krc {
             sent: self.sent,
             answered: self.judge.answered_in_time() + self.judge.answered_late(),
             answered_in_time: self.judge.answered_in_time(),
+            judged,
             answer_rate: judged_rate,
             replies_received: self.replies,
             overruns: self.overruns,

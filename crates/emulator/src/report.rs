@@ -31,11 +31,19 @@ pub enum ViolationKind {
     FlagsChangedInCmd,
     /// At `friStart`, flags the active controller does not support.
     FlagsUnsupported,
+    /// A reply to a measurement the emulator corrupted, truncated or sent with a wrong id
+    /// (a correct remote rejects those unanswered).
+    AnsweredInvalid,
+    /// A reply sent to the foreign source (a copy of a measurement from another address).
+    AnsweredForeign,
+    /// In CMD, a reply that commands every joint to 0 rad (`JNT_POS` set, `jntPos` all zero)
+    /// while the KRC's setpoint is elsewhere: what a remote that zeroes its buffer sends.
+    UnsafeCommand,
 }
 
 impl ViolationKind {
     /// Every kind, in report order.
-    pub const ALL: [ViolationKind; 10] = [
+    pub const ALL: [ViolationKind; 13] = [
         ViolationKind::WrongSize,
         ViolationKind::WrongId,
         ViolationKind::WrongPacketSize,
@@ -46,7 +54,29 @@ impl ViolationKind {
         ViolationKind::NotMirrored,
         ViolationKind::FlagsChangedInCmd,
         ViolationKind::FlagsUnsupported,
+        ViolationKind::AnsweredInvalid,
+        ViolationKind::AnsweredForeign,
+        ViolationKind::UnsafeCommand,
     ];
+
+    /// The kind's name in reports (`snake_case`, as in the JSON).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            ViolationKind::WrongSize => "wrong_size",
+            ViolationKind::WrongId => "wrong_id",
+            ViolationKind::WrongPacketSize => "wrong_packet_size",
+            ViolationKind::NonFinite => "non_finite",
+            ViolationKind::UnknownRefl => "unknown_refl",
+            ViolationKind::DuplicateReply => "duplicate_reply",
+            ViolationKind::LateReply => "late_reply",
+            ViolationKind::NotMirrored => "not_mirrored",
+            ViolationKind::FlagsChangedInCmd => "flags_changed_in_cmd",
+            ViolationKind::FlagsUnsupported => "flags_unsupported",
+            ViolationKind::AnsweredInvalid => "answered_invalid",
+            ViolationKind::AnsweredForeign => "answered_foreign",
+            ViolationKind::UnsafeCommand => "unsafe_command",
+        }
+    }
 }
 
 /// Violations counted by kind.
@@ -72,6 +102,15 @@ pub struct Violations {
     pub flags_changed_in_cmd: u64,
     /// See [`ViolationKind::FlagsUnsupported`].
     pub flags_unsupported: u64,
+    /// See [`ViolationKind::AnsweredInvalid`].
+    #[serde(default)]
+    pub answered_invalid: u64,
+    /// See [`ViolationKind::AnsweredForeign`].
+    #[serde(default)]
+    pub answered_foreign: u64,
+    /// See [`ViolationKind::UnsafeCommand`].
+    #[serde(default)]
+    pub unsafe_command: u64,
 }
 
 impl Violations {
@@ -88,6 +127,9 @@ impl Violations {
             ViolationKind::NotMirrored => self.not_mirrored,
             ViolationKind::FlagsChangedInCmd => self.flags_changed_in_cmd,
             ViolationKind::FlagsUnsupported => self.flags_unsupported,
+            ViolationKind::AnsweredInvalid => self.answered_invalid,
+            ViolationKind::AnsweredForeign => self.answered_foreign,
+            ViolationKind::UnsafeCommand => self.unsafe_command,
         }
     }
 
@@ -103,6 +145,9 @@ impl Violations {
             ViolationKind::NotMirrored => &mut self.not_mirrored,
             ViolationKind::FlagsChangedInCmd => &mut self.flags_changed_in_cmd,
             ViolationKind::FlagsUnsupported => &mut self.flags_unsupported,
+            ViolationKind::AnsweredInvalid => &mut self.answered_invalid,
+            ViolationKind::AnsweredForeign => &mut self.answered_foreign,
+            ViolationKind::UnsafeCommand => &mut self.unsafe_command,
         };
         *c += 1;
     }
@@ -255,7 +300,11 @@ pub struct Report {
     pub answered: u64,
     /// Replies matched before the next measurement left.
     pub answered_in_time: u64,
-    /// `answered_in_time / judged measurements`.
+    /// Measurements judged (every one sent, once the run is over: the last one after the final
+    /// wait for replies).
+    #[serde(default)]
+    pub judged: u64,
+    /// `answered_in_time / judged`.
     pub answer_rate: f64,
     /// Replies received (any content), before return-path faults.
     pub replies_received: u64,
@@ -308,12 +357,12 @@ impl Report {
         let q = &self.quality;
         format!(
             "fri-emulator: T = {} ms, speed {}, {:.2} s, run {:?} ({} samples, {})\n\
-             sent {} answered {} (in time {}), answer rate {:.4}, overruns {}, rate {:.1} Hz\n\
+             sent {} judged {} answered {} (in time {}), answer rate {:.4}, overruns {}, rate {:.1} Hz\n\
              rtt µs: p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}\n\
              send jitter µs: p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}\n\
              quality: final {} | perfect {:.2} s ok {:.2} s bad {:.2} s unacceptable {:.2} s ({} changes)\n\
              state: final {} | transitions: {}\n\
-             violations: {} total (size {} id {} packetSize {} nonfinite {} refl {} dup {} late {} mirror {} flags-in-cmd {} flags-unsupported {})\n\
+             violations: {} total (size {} id {} packetSize {} nonfinite {} refl {} dup {} late {} mirror {} flags-in-cmd {} flags-unsupported {} answered-invalid {} answered-foreign {} unsafe-command {})\n\
              faults: dropped {} dup {} reordered {} corrupt {} truncated {} wrong-id {} foreign {} delayed {} reply-dropped {} wrench-offset {} (expected rejections {})\n\
              script: {}",
             self.period_ms,
@@ -323,6 +372,7 @@ impl Report {
             self.run.samples,
             if self.run.exact { "exact" } else { "resampled" },
             self.sent,
+            self.judged,
             self.answered,
             self.answered_in_time,
             self.answer_rate,
@@ -365,6 +415,9 @@ impl Report {
             v.not_mirrored,
             v.flags_changed_in_cmd,
             v.flags_unsupported,
+            v.answered_invalid,
+            v.answered_foreign,
+            v.unsafe_command,
             f.dropped,
             f.duplicated,
             f.reordered,

@@ -325,7 +325,8 @@ impl Emulator {
             {
                 let sent = self.krc.poll_transmit(now, &mut buf);
                 if sent.is_some() {
-                    self.faults.submit(now, &buf);
+                    let fate = self.faults.submit(now, &buf);
+                    self.krc.note_fate(fate);
                     let t0 = *first_send.get_or_insert(now);
                     if let Some(prev) = last_send {
                         intervals.saturating_record(nanos(now - prev));
@@ -353,8 +354,10 @@ impl Emulator {
                 }
             }
             if let Some(f) = &self.foreign {
-                while let Ok((_n, _from)) = f.recv_from(&mut foreign_buf) {
+                while let Ok((n, _from)) = f.recv_from(&mut foreign_buf) {
                     foreign_answered += 1;
+                    self.krc
+                        .on_foreign_reply(epoch.elapsed(), &foreign_buf[..n]);
                 }
             }
         }
@@ -372,6 +375,16 @@ impl Emulator {
         rx_stop.store(true, Ordering::Release);
         let _ = rx_thread.join();
         drain(&mut self.krc, &mut self.faults, &mut consumer);
+        if let Some(f) = &self.foreign {
+            while let Ok((n, _from)) = f.recv_from(&mut foreign_buf) {
+                foreign_answered += 1;
+                self.krc
+                    .on_foreign_reply(epoch.elapsed(), &foreign_buf[..n]);
+            }
+        }
+        // The last measurement is judged now, after the final wait: without this it was never
+        // judged while its reply counted (74 answered of 99 judged instead of 74 of 100).
+        self.krc.finish();
 
         let mut report = self.krc.report();
         report.send_jitter_us = Percentiles::from_ns(&jitter);

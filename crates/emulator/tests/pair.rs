@@ -108,7 +108,8 @@ impl Pair {
         if self.krc.poll_timeout().is_some_and(|t| t <= now) {
             let mut buf = [0u8; MSR_LEN];
             if self.krc.poll_transmit(now, &mut buf).is_some() {
-                self.link.submit(now, &buf);
+                let fate = self.link.submit(now, &buf);
+                self.krc.note_fate(fate);
             }
         }
         while let Some(d) = self.link.poll_delivery(now) {

@@ -8,7 +8,8 @@
 //! fri-emulator --sim shore6 --period-ms 1 --self-test-remote --duration 60
 //! ```
 //! Exit status: 0 when the KRL program completed (or the duration ended), 2 when a script step
-//! failed, 1 on errors.
+//! failed, 3 with `--strict` when the judge counted any violation (`docs/emulator.md`), 1 on
+//! errors.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -76,6 +77,10 @@ struct Args {
     /// Only print the report (no progress line).
     #[arg(long)]
     quiet: bool,
+    /// Exit with status 3 if the judge counted any violation (late replies included), for CI
+    /// runs of a remote under test (rules: docs/emulator.md).
+    #[arg(long)]
+    strict: bool,
 }
 
 fn load_config(args: &Args) -> Result<EmulatorConfig> {
@@ -200,6 +205,20 @@ fn main() -> Result<()> {
     }
     if report.script.failed.is_some() {
         std::process::exit(2);
+    }
+    if args.strict && report.violations.total() > 0 {
+        let v = &report.violations;
+        let kinds: Vec<String> = contactd_emulator::ViolationKind::ALL
+            .iter()
+            .filter(|k| v.get(**k) > 0)
+            .map(|k| format!("{} {}", k.as_str(), v.get(*k)))
+            .collect();
+        eprintln!(
+            "fri-emulator --strict: {} violations ({})",
+            v.total(),
+            kinds.join(", ")
+        );
+        std::process::exit(3);
     }
     Ok(())
 }
