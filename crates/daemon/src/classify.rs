@@ -17,10 +17,8 @@
 //!
 //! A full downstream
 //! ring drops that sample for that consumer only, counts it and flags the next one it gets
-//! `RING_OVERFLOW`. The thread sleeps until the FRI thread unparks it (after every push and
-//! when it hangs up), takes everything in the ring at once, and wakes the publisher once per
-//! batch; it ends when the FRI side has hung up and the ring is empty, and then wakes the
-//! recorder so it ends too.
+//! `RING_OVERFLOW`. The thread parks with a short timeout (and is unparked by the FRI thread)
+//! rather than spinning; it ends when the FRI side has hung up and the ring is empty.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
@@ -33,11 +31,8 @@ use crate::clock;
 use crate::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::telemetry::Telemetry;
 
-/// Longest park between ring checks, a backstop only: the FRI thread unparks this thread after
-/// every push and when it hangs up, and an unpark that comes before the park is kept as a token
-/// (`std::thread::park`), so none is missed. A short timeout here was ~2000 wake-ups per second
-/// without work (issue 20).
-pub const PARK: Duration = Duration::from_millis(100);
+/// Longest park between ring checks: bounds added latency if an unpark is missed.
+pub const PARK: Duration = Duration::from_micros(500);
 
 /// The behaviour prior as the classifier thread runs it: the predictor and the material code
 /// it is asked about (fixed for the session).
@@ -63,9 +58,6 @@ pub struct ClassifyLoop {
     pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
     /// Wakes the publisher after pushing (it otherwise drains on its own tick).
     pub publish_notify: Option<crate::publish::PublishNotifier>,
-    /// The recorder thread, woken once when this thread ends (it otherwise sleeps a flush
-    /// interval at a time).
-    pub record_wake: Option<std::thread::Thread>,
     /// The classifier, when a model is loaded.
     pub classifier: Option<OnlineClassifier>,
     /// The behaviour prior, when one is loaded (set after [`ClassifyLoop::new`]).
@@ -91,7 +83,6 @@ impl ClassifyLoop {
             to_publish,
             to_record,
             publish_notify: None,
-            record_wake: None,
             classifier,
             prior: None,
             telemetry,
@@ -217,11 +208,6 @@ impl ClassifyLoop {
             }
         }
         // Dropping the producers here tells the publisher and recorder the stream ended.
-        let record_wake = self.record_wake.take();
-        drop(self);
-        if let Some(t) = record_wake {
-            t.unpark();
-        }
         Ok(())
     }
 }

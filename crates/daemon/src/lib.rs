@@ -187,9 +187,9 @@ impl Daemon {
             }
             _ => None,
         };
-        let (record_outcome, rec_tx, record_wake) = match record_outcome {
-            Some(((rx, thread), tx)) => (Some(rx), Some(tx), Some(thread)),
-            None => (None, None, None),
+        let (record_outcome, rec_tx) = match record_outcome {
+            Some((rx, tx)) => (Some(rx), Some(tx)),
+            None => (None, None),
         };
         let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
         let publish_addr = publisher.local_addr();
@@ -206,7 +206,6 @@ impl Daemon {
             ),
             prior,
             publisher.notifier(),
-            record_wake,
         )?;
         spawn_telemetry(
             &mut threads,
@@ -253,7 +252,7 @@ fn spawn_recorder(
     phases: &[String],
     prior: Option<&LoadedPrior>,
     telemetry: &Arc<Telemetry>,
-) -> Result<(mpsc::Receiver<RecordOutcome>, std::thread::Thread), DaemonError> {
+) -> Result<mpsc::Receiver<RecordOutcome>, DaemonError> {
     let mut l = record::RecordLoop::new(
         rx,
         writer,
@@ -272,9 +271,8 @@ fn spawn_recorder(
         Ok(())
     })
     .map_err(spawn_err(name))?;
-    let thread = h.thread().clone();
     threads.watch(name, false, h);
-    Ok((outcome, thread))
+    Ok(outcome)
 }
 
 /// The publisher (its own tokio thread, started by [`Publisher::spawn`]).
@@ -295,13 +293,11 @@ fn spawn_classifier(
     mut cl: classify::ClassifyLoop,
     prior: Option<LoadedPrior>,
     notify: publish::PublishNotifier,
-    record_wake: Option<std::thread::Thread>,
 ) -> Result<std::thread::Thread, DaemonError> {
     cl.prior = prior.map(|p| p.live);
-    // The recorder is not woken per sample: it wakes once per flush_interval and takes every
-    // sample waiting (the ring holds seconds of them); the classifier wakes it when it ends.
+    // The recorder is not woken per sample: it polls every flush_interval / 10 and the ring
+    // holds seconds of samples, which saves a futex wake per cycle.
     cl.publish_notify = Some(notify);
-    cl.record_wake = record_wake;
     let name = "contactd-classify";
     let h = spawn_named(name, move || cl.run()).map_err(spawn_err(name))?;
     let thread = h.thread().clone();
@@ -357,9 +353,7 @@ fn spawn_telemetry(
         let mut last_status = clock::mono_ns();
         let mut other = OtherSourceLog::default();
         while !stop.load(Ordering::Relaxed) {
-            // 100 ms: the FRI thread hands a histogram over every 100 ms (4 spares), and the
-            // status line's shortest period is 0.1 s; waking more often is work for nothing.
-            std::thread::park_timeout(Duration::from_millis(100));
+            std::thread::park_timeout(Duration::from_millis(50));
             drain.drain_into(&t);
             t.set_publish(publisher.stats());
             other.tick(&t, clock::mono_ns());

@@ -286,10 +286,8 @@ impl RecordLoop {
                 if self.rx.is_abandoned() && self.rx.is_empty() {
                     break;
                 }
-                // Nothing to do before the next flush: the ring holds seconds of samples, and
-                // the classifier wakes this thread when the stream ends. One wake-up per flush
-                // interval, each taking every sample waiting.
-                std::thread::park_timeout(self.flush_interval);
+                // Sleep a fraction of the flush interval; there is no deadline here beyond it.
+                std::thread::park_timeout(self.flush_interval / 10);
             }
         }
         let samples = self.samples;
