@@ -260,7 +260,12 @@ fn subscriber_port_flood_does_not_disturb_the_fri_loop() {
 /// and no other port ever receives a byte.
 #[test]
 fn other_ports_of_the_controller_host_cannot_disturb_the_session() {
-    let h = Daemon::start(valid(loopback_raw(None, None))).expect("daemon");
+    let mut raw = loopback_raw(None, None);
+    // This test is about the session, not the kernel: with the default 16 KiB receive buffer a
+    // host stall between two cycles can let five queued 1.5 KB datagrams overflow it and drop
+    // the controller's (seen once on a loaded host), which no session rule can prevent.
+    raw.fri.recv_buffer_bytes = Some(1 << 20);
+    let h = Daemon::start(valid(raw)).expect("daemon");
     let krc = peer("127.0.0.1", h.fri_addr());
     // Generous: a reply is expected for every measurement; only a host stall could delay it.
     krc.set_read_timeout(Some(Duration::from_secs(5)))
