@@ -17,7 +17,10 @@ Usage:
                                  [--count N] [--duration SECONDS]
 
 Output, one line per sample, then a summary line:
-  seq=1234 fri_seq=1234 state=MON quality=PERFECT decision=contact filtered=contact margin=3.210 truth=2 flags=0x0
+  seq=1234 fri_seq=1234 state=MON quality=PERFECT decision=contact filtered=contact margin=3.210 truth=2 flags=0x0 unknown=0 novelty=-2.000
+  unknown=1 (flag 0x80, unknown_contact): the wrench is unlike every phase the model knows, and
+  decision/filtered only name the nearest phase; novelty is the best phase's log-likelihood
+  (nan when the output is not valid), the value the model compares with its threshold
   with --prior the line goes on with the prior block:
   ... prior_flags=0x3 deviation=2.310 t_contact=12.500 expected_fz=8.750 std_fz=1.250
   (deviation, expected_fz and std_fz are nan when the prior has no prediction, bit 0x1 unset)
@@ -38,6 +41,7 @@ SAMPLE, SAMPLE_PRIOR, ACK, NAK = 0x10, 0x11, 0x81, 0x82
 SUBSCRIBE_MIN_LEN, CONTROL_MIN_LEN, SAMPLE_LEN, SAMPLE_PRIOR_LEN = 512, 32, 256, 320
 ENCODING_BINARY, ENCODING_BINARY_PRIOR = 0, 2
 NO_DECISION = 0xFF
+FLAG_UNKNOWN_CONTACT = 0x80  # docs/subscriber-protocol.md §7b
 STATES = {0: "OFF", 1: "MON", 2: "CMD"}
 QUALITIES = {0: "UNACCEPTABLE", 1: "BAD", 2: "OK", 3: "PERFECT"}
 NAK_REASONS = {1: "not_allowed", 2: "full", 3: "unknown_lease", 4: "bad_value",
@@ -155,10 +159,15 @@ def main():
             if d[5] != want_kind or len(d) != want_len:
                 continue  # renewal ACKs
             f = struct.unpack_from(SAMPLE_FMT, d, 8)
-            seq, _, _, fri_seq, state, quality, flags, truth, _, dec, dec_f, _, _, margin = f[:14]
+            seq, _, _, fri_seq, state, quality, flags, truth, n, dec, dec_f, valid, _, margin = f[:14]
+            log_likelihood = f[15:15 + min(n, 8)]
+            # The binary SAMPLE has no novelty field: it is the best phase's log-likelihood.
+            novelty = max(log_likelihood) if valid and log_likelihood else float("nan")
             line = ("seq=%d fri_seq=%d state=%s quality=%s decision=%s filtered=%s margin=%.3f truth=%d flags=%#x"
+                    " unknown=%d novelty=%.3f"
                     % (seq, fri_seq, STATES.get(state, "UNKNOWN"), QUALITIES.get(quality, "UNKNOWN"),
-                       name(dec), name(dec_f), margin, truth, flags))
+                       name(dec), name(dec_f), margin, truth, flags,
+                       1 if flags & FLAG_UNKNOWN_CONTACT else 0, novelty))
             if args.prior:
                 p = struct.unpack_from(PRIOR_FMT, d, SAMPLE_LEN)
                 expected, std, deviation, t_contact, pflags = p[0:6], p[6:12], p[12], p[13], p[14]

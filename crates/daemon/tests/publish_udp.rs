@@ -35,6 +35,9 @@ fn sample(seq: u64) -> ClassifiedSample {
         decision_filtered: ((seq / 2) % 3) as u8,
         margin: seq as f64 * 0.5,
         margin_filtered: 1.25,
+        // The best log-likelihood below, as the classifier defines it.
+        novelty: -1.0,
+        unknown: seq.is_multiple_of(5),
         valid: true,
         ..Default::default()
     };
@@ -43,11 +46,14 @@ fn sample(seq: u64) -> ClassifiedSample {
         out.posterior[i] = if i == out.decision as usize { 0.8 } else { 0.1 };
         out.posterior_filtered[i] = 1.0 / 3.0;
     }
-    let flag = if seq.is_multiple_of(7) {
+    let mut flag = if seq.is_multiple_of(7) {
         flags::GAP_FILLED
     } else {
         0
     };
+    if out.unknown {
+        flag |= flags::UNKNOWN_CONTACT;
+    }
     ClassifiedSample {
         seq,
         sample: WrenchSample {
@@ -820,7 +826,21 @@ fn python_subscriber_decodes_a_live_stream() {
         assert_eq!(field("state="), "CMD");
         assert_eq!(field("margin="), format!("{:.3}", seq as f64 * 0.5));
         assert_eq!(field("flags="), format!("{:#x}", want.flags));
+        assert_eq!(
+            field("unknown="),
+            u8::from(want.unknown()).to_string(),
+            "{l}"
+        );
+        assert_eq!(
+            field("novelty="),
+            format!("{:.3}", want.novelty.unwrap()),
+            "{l}"
+        );
     }
+    assert!(
+        lines.iter().any(|l| l.contains("unknown=1")),
+        "every 5th sample is unknown contact"
+    );
     let summary = stdout.lines().last().unwrap();
     assert!(
         summary.starts_with(&format!("summary received={}", lines.len())),

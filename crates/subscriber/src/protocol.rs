@@ -153,9 +153,13 @@ pub mod flags {
     pub const FALLBACK_TO_MON: u32 = 32;
     /// A ring between daemon threads overflowed before this sample; samples were dropped.
     pub const RING_OVERFLOW: u32 = 64;
+    /// The wrench is unlike every phase the model was trained on (its novelty is below the
+    /// model's threshold): a jam, a collision, a lost peg, a sensor fault. The decisions still
+    /// name the nearest phase.
+    pub const UNKNOWN_CONTACT: u32 = 128;
 
     /// Every defined bit with its name, in bit order.
-    pub const NAMES: [(u32, &str); 7] = [
+    pub const NAMES: [(u32, &str); 8] = [
         (GAP_FILLED, "gap_filled"),
         (CONTROLLER_LOST, "controller_lost"),
         (NO_MODEL, "no_model"),
@@ -163,6 +167,7 @@ pub mod flags {
         (CONTROLLER_RESTARTED, "controller_restarted"),
         (FALLBACK_TO_MON, "fallback_to_mon"),
         (RING_OVERFLOW, "ring_overflow"),
+        (UNKNOWN_CONTACT, "unknown_contact"),
     ];
 
     /// The names of the bits set in `bits` (unknown bits are left out).
@@ -1480,6 +1485,13 @@ pub struct SampleRepr {
     pub posterior: [f64; MAX_PHASES],
     /// Per-phase posterior (temporally filtered).
     pub posterior_filtered: [f64; MAX_PHASES],
+    /// The model's novelty score: the best phase's log-likelihood (nats); the sample is
+    /// unknown contact ([`flags::UNKNOWN_CONTACT`]) when it is below the model's threshold.
+    /// `None` for invalid outputs and from JSON of daemons that predate it. The binary SAMPLE
+    /// has no field of its own for it: [`SampleRepr::parse`] takes the largest of
+    /// `log_likelihood[..n_phases]`, which is the daemon's definition, and [`SampleRepr::emit`]
+    /// ignores it.
+    pub novelty: Option<f64>,
     /// The behaviour prior's block: `Some` from a SAMPLE_PRIOR, or from JSON when the daemon
     /// has a prior loaded; `None` from a v1 SAMPLE. The publisher sets it when a prior is
     /// loaded; [`SampleRepr::emit`] ignores it.
@@ -1494,6 +1506,11 @@ impl SampleRepr {
     /// The filtered decision as a 1-based phase label (0 = none).
     pub fn decision_filtered_label(&self) -> i32 {
         label(self.decision_filtered, self.n_phases)
+    }
+    /// [`flags::UNKNOWN_CONTACT`]: the wrench is unlike every trained phase; the decisions
+    /// name the nearest one.
+    pub fn unknown(&self) -> bool {
+        self.flags & flags::UNKNOWN_CONTACT != 0
     }
 
     /// Parses a binary SAMPLE (`0x10`) or SAMPLE_PRIOR (`0x11`) datagram; the latter fills
@@ -1558,6 +1575,7 @@ impl SampleRepr {
                 value: valid as u64,
             });
         }
+        let log_likelihood = le_f64s(&buf[field::LOG_LIKELIHOOD]);
         Ok(SampleRepr {
             seq: le_u64(&buf[field::SEQ]),
             recv_realtime_ns: le_u64(&buf[field::RECV_REALTIME_NS]),
@@ -1574,7 +1592,8 @@ impl SampleRepr {
             valid: valid == 1,
             margin: f64::from_bits(le_u64(&buf[field::MARGIN])),
             margin_filtered: f64::from_bits(le_u64(&buf[field::MARGIN_FILTERED])),
-            log_likelihood: le_f64s(&buf[field::LOG_LIKELIHOOD]),
+            novelty: best_of(valid == 1, &log_likelihood[..usize::from(n_phases)]),
+            log_likelihood,
             posterior: le_f64s(&buf[field::POSTERIOR]),
             posterior_filtered: le_f64s(&buf[field::POSTERIOR_FILTERED]),
             prior,
@@ -1662,6 +1681,8 @@ impl SampleRepr {
             log_likelihood: &self.log_likelihood[..n],
             posterior: &self.posterior[..n],
             posterior_filtered: &self.posterior_filtered[..n],
+            unknown: self.unknown(),
+            novelty: self.novelty,
             prior: self.prior.as_ref().map(|p| JsonPriorOut {
                 flags: p.flags,
                 flag_names: PriorFlagNames(p.flags),
@@ -1745,6 +1766,7 @@ impl SampleRepr {
             log_likelihood: arr(&j.log_likelihood),
             posterior: arr(&j.posterior),
             posterior_filtered: arr(&j.posterior_filtered),
+            novelty: j.novelty,
             prior: j.prior.map(|p| {
                 let v = |x: Option<f32>| x.unwrap_or(f32::NAN);
                 PriorRepr {
@@ -1757,6 +1779,13 @@ impl SampleRepr {
             }),
         })
     }
+}
+
+/// The largest of `v` for a valid output with phases (the binary SAMPLE's novelty), else
+/// `None`.
+fn best_of(valid: bool, v: &[f64]) -> Option<f64> {
+    let best = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (valid && !v.is_empty()).then_some(best)
 }
 
 fn label(d: u8, n: u8) -> i32 {
@@ -1854,6 +1883,9 @@ struct JsonSampleOut<'a> {
     log_likelihood: &'a [f64],
     posterior: &'a [f64],
     posterior_filtered: &'a [f64],
+    unknown: bool,
+    /// `null` when absent (and, as every number here, when not finite).
+    novelty: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     prior: Option<JsonPriorOut>,
 }
@@ -1880,6 +1912,9 @@ struct JsonSampleIn {
     log_likelihood: Vec<Option<f64>>,
     posterior: Vec<Option<f64>>,
     posterior_filtered: Vec<Option<f64>>,
+    // Absent from daemons that predate it; `unknown` is read from `flags`, its one source.
+    #[serde(default)]
+    novelty: Option<f64>,
     #[serde(default)]
     prior: Option<JsonPriorIn>,
 }
@@ -1909,6 +1944,8 @@ mod tests {
             log_likelihood: [-1.0, -2.0, -0.5, -7.0, -9.0, 0.0, 0.0, 0.0],
             posterior: [0.1, 0.2, 0.6, 0.05, 0.05, 0.0, 0.0, 0.0],
             posterior_filtered: [0.1, 0.7, 0.1, 0.05, 0.05, 0.0, 0.0, 0.0],
+            // The largest log-likelihood, as the binary parser derives it.
+            novelty: Some(-0.5),
             prior: None,
         }
     }
@@ -2093,6 +2130,77 @@ mod tests {
         assert_eq!(v["state"], "CMD");
         assert_eq!(v["flag_names"][1], "controller_restarted");
         assert_eq!(SampleRepr::from_json(&out).unwrap(), s);
+    }
+
+    /// UNKNOWN_CONTACT is the next free flag bit; it survives both encodings, JSON names it and
+    /// carries `unknown` and `novelty`, and nothing else of the v1 layout moves.
+    #[test]
+    fn unknown_contact_flag_and_novelty_round_trip() {
+        assert_eq!(flags::UNKNOWN_CONTACT, 128);
+        let all: u32 = flags::NAMES.iter().map(|(b, _)| b).sum();
+        assert_eq!(all, 255, "one bit each, no gap, no overlap");
+        let mut s = sample();
+        s.flags = flags::UNKNOWN_CONTACT | flags::GAP_FILLED;
+        s.log_likelihood[..5].copy_from_slice(&[-41.5, -44.0, -42.0, -47.0, -49.0]);
+        s.novelty = Some(-41.5);
+        assert!(s.unknown());
+        let mut buf = [0u8; SAMPLE_LEN];
+        s.emit(&mut buf);
+        assert_eq!(
+            &buf[32..36],
+            &[129, 0, 0, 0],
+            "bit 7 of the flags word at offset 32"
+        );
+        let mut plain = [0u8; SAMPLE_LEN];
+        sample().emit(&mut plain);
+        let differ: Vec<usize> = (0..SAMPLE_LEN).filter(|&i| buf[i] != plain[i]).collect();
+        assert_eq!(
+            differ
+                .iter()
+                .filter(|&&i| !(64..104).contains(&i))
+                .collect::<Vec<_>>(),
+            vec![&32],
+            "only the flags byte and the log-likelihoods changed"
+        );
+        let back = SampleRepr::parse(&buf).unwrap();
+        assert_eq!(back, s);
+        assert!(back.unknown());
+        assert_eq!(back.novelty, Some(-41.5), "binary: the best log-likelihood");
+        let mut out = Vec::new();
+        s.write_json(&vec!["a".to_owned(); 5], &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(v["unknown"], true);
+        assert_eq!(v["novelty"], -41.5);
+        assert_eq!(v["flag_names"][1], "unknown_contact");
+        let back = SampleRepr::from_json(&out).unwrap();
+        assert!(back.unknown());
+        assert_eq!(back.novelty, Some(-41.5));
+        // Not unknown: the flag is clear and JSON says false.
+        let mut out = Vec::new();
+        sample().write_json(&[], &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert_eq!(v["unknown"], false);
+        assert!(!SampleRepr::from_json(&out).unwrap().unknown());
+        // Invalid output: no novelty, null in JSON, None from both encodings.
+        let mut inv = sample();
+        inv.valid = false;
+        inv.decision = NO_DECISION;
+        inv.decision_filtered = NO_DECISION;
+        inv.novelty = None;
+        let mut out = Vec::new();
+        inv.write_json(&[], &mut out);
+        let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        assert!(v["novelty"].is_null());
+        assert_eq!(SampleRepr::from_json(&out).unwrap().novelty, None);
+        inv.emit(&mut buf);
+        assert_eq!(SampleRepr::parse(&buf).unwrap().novelty, None);
+        // JSON of a daemon that predates the keys still parses (no novelty, flag from flags).
+        let old = String::from_utf8(out)
+            .unwrap()
+            .replace(",\"unknown\":false,\"novelty\":null", "");
+        assert!(!old.contains("novelty"), "{old}");
+        let back = SampleRepr::from_json(old.as_bytes()).unwrap();
+        assert_eq!(back.novelty, None);
     }
 
     #[test]
@@ -2390,6 +2498,7 @@ mod tests {
                     log_likelihood: ll2,
                     posterior: p2,
                     posterior_filtered: p2,
+                    novelty: best_of(valid, &ll2[..n as usize]),
                     prior: None,
                 }
             })
@@ -2454,8 +2563,11 @@ mod tests {
             prop_assert!(close(&back.posterior, &s.posterior));
             prop_assert!(close(&back.posterior_filtered, &s.posterior_filtered));
             prop_assert!(close(&[back.margin, back.margin_filtered], &[s.margin, s.margin_filtered]));
+            prop_assert_eq!(back.novelty.is_some(), s.novelty.is_some());
+            prop_assert!(close(&[back.novelty.unwrap_or(0.0)], &[s.novelty.unwrap_or(0.0)]));
             let strip = |mut x: SampleRepr| { x.log_likelihood = [0.0; 8]; x.posterior = [0.0; 8];
-                x.posterior_filtered = [0.0; 8]; x.margin = 0.0; x.margin_filtered = 0.0; x };
+                x.posterior_filtered = [0.0; 8]; x.margin = 0.0; x.margin_filtered = 0.0;
+                x.novelty = None; x };
             prop_assert_eq!(strip(back), strip(s));
         }
 

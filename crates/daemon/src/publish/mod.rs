@@ -322,6 +322,7 @@ pub fn to_wire(c: &ClassifiedSample) -> SampleRepr {
         log_likelihood: copy(&o.log_likelihood),
         posterior: copy(&o.posterior),
         posterior_filtered: copy(&o.posterior_filtered),
+        novelty: o.valid.then_some(o.novelty),
         prior: c.prior.as_ref().map(prior_to_wire),
     }
 }
