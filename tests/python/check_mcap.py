@@ -9,13 +9,15 @@ For every file it:
     sensor_msgs/msg/JointState) and every JSON message with json + a jsonschema validator built
     from the schema embedded in the file;
   * checks per-topic message counts against the summary statistics, log times in order, header
-    stamps equal to publish_time, label/likelihood/decision/prior contents, a time-windowed indexed
+    stamps equal to publish_time, label/likelihood/decision/prior contents (a decision's
+    "unknown" agrees with its unknown_contact flag bit), a time-windowed indexed
     read, the "run" metadata record and the attachments;
   * checks the expectations of SPEC (inline JSON or a path to a JSON file):
       {"topics": {"/lwr/wrench": 6550, ...},          exact counts (null = must be absent)
        "min_topics": {"/classifier/decision": 1},     lower bounds
        "metadata": {"run": {"material": "shore30"}},  required key/values
        "attachments": ["run_00.json"],                required attachment names
+       "unknown_decisions": [lo, hi],                 decisions with "unknown": true, inclusive
        "files": {"run_00.mcap": {...}}}               per-file overrides by base name
 Exits 0 when every file passes, 1 with one "FAIL <file>: <reason>" line per problem otherwise,
 2 when the Python packages are missing.
@@ -44,6 +46,8 @@ DECISION = "/classifier/decision"
 POSE = "/lwr/pose"
 JOINTS = "/lwr/joints"
 PRIOR = "/prior/expected"
+# Subscriber-protocol flag bit of unknown contact (docs/subscriber-protocol.md §7b).
+FLAG_UNKNOWN_CONTACT = 128
 
 EXPECTED_SCHEMAS = {
     WRENCH: ("geometry_msgs/msg/WrenchStamped", "ros2msg", "cdr"),
@@ -149,6 +153,7 @@ def check_file(path, spec):
         counts = {}
         last_log = {}
         wrench_logs = []
+        unknown_decisions = 0
         for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
             topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1
@@ -198,6 +203,15 @@ def check_file(path, spec):
             elif topic == DECISION:
                 if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
                     problems.append(f"{where}: timestamp != publish_time")
+                # Unknown contact: the key (optional, absent in older files) agrees with the
+                # flag bit it mirrors, and an unknown decision has a novelty.
+                if "unknown" in decoded:
+                    if decoded["unknown"] != bool(decoded["flags"] & FLAG_UNKNOWN_CONTACT):
+                        problems.append(f"{where}: unknown={decoded['unknown']} but flags={decoded['flags']:#x}")
+                    if decoded["unknown"]:
+                        unknown_decisions += 1
+                        if decoded.get("novelty") is None:
+                            problems.append(f"{where}: unknown without a novelty")
             elif topic == PRIOR:
                 if stamp_ns(decoded["timestamp"], "sec", "nsec") != message.publish_time:
                     problems.append(f"{where}: timestamp != publish_time")
@@ -246,6 +260,9 @@ def check_file(path, spec):
     for topic, n in (spec.get("min_topics") or {}).items():
         if counts.get(topic, 0) < n:
             problems.append(f"topic {topic}: {counts.get(topic, 0)} messages, expected at least {n}")
+    bounds = spec.get("unknown_decisions")
+    if bounds is not None and not bounds[0] <= unknown_decisions <= bounds[1]:
+        problems.append(f"{unknown_decisions} decisions say unknown, expected {bounds[0]}..={bounds[1]}")
     for name, kv in (spec.get("metadata") or {}).items():
         if name not in meta:
             problems.append(f"metadata record {name!r} missing (have {sorted(meta)})")

@@ -21,9 +21,10 @@ mod reader;
 pub mod schemas;
 mod writer;
 
-pub use reader::{ReadReport, read_mcap, read_mcap_bytes};
+pub use reader::{DecisionRecord, ReadReport, read_decisions, read_mcap, read_mcap_bytes};
 pub use writer::{
-    Attachment, PriorMsg, SessionWriter, WriterOptions, partial_path, write_mcap, write_mcap_with,
+    Attachment, Novelty, PriorMsg, SessionWriter, WriterOptions, partial_path, write_mcap,
+    write_mcap_with,
 };
 
 /// Wrench samples (`geometry_msgs/msg/WrenchStamped`).
@@ -192,6 +193,57 @@ mod tests {
     fn session_writer_can_move_to_the_recorder_thread() {
         fn assert_send<T: Send>() {}
         assert_send::<SessionWriter>();
+    }
+
+    /// `unknown` and `novelty` reach the file when given and stay out when not (old readers and
+    /// the schema accept both); `read_decisions` gives them back, with a non-finite novelty as
+    /// `None` (JSON `null`).
+    #[test]
+    fn decisions_carry_novelty_when_given_and_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("decisions.mcap");
+        let phases: Vec<String> = ["a", "b"].iter().map(|s| s.to_string()).collect();
+        let opts = WriterOptions {
+            phase_names: phases.clone(),
+            ..WriterOptions::default()
+        };
+        let mut w = SessionWriter::create(&path, opts).unwrap();
+        let t0 = 1_700_000_000_000_000_000u64;
+        let nov = [
+            None,
+            Some(Novelty {
+                unknown: false,
+                novelty: -3.5,
+            }),
+            Some(Novelty {
+                unknown: true,
+                novelty: -80.25,
+            }),
+            Some(Novelty {
+                unknown: true,
+                novelty: f64::NEG_INFINITY,
+            }),
+        ];
+        for (i, n) in nov.iter().enumerate() {
+            let t = i as u64 * 10_000_000;
+            w.write_wrench(t0 + t, t, &[0.0; 6]).unwrap();
+            w.write_decision_with_novelty(t0 + t, t, 1, "b", 0, 0.75, 128 * i as u32, *n)
+                .unwrap();
+        }
+        let path = w.finish().unwrap();
+        let d = read_decisions(&path).unwrap();
+        assert_eq!(d.len(), 4);
+        assert_eq!((d[0].unknown, d[0].novelty), (None, None));
+        assert_eq!((d[1].unknown, d[1].novelty), (Some(false), Some(-3.5)));
+        assert_eq!((d[2].unknown, d[2].novelty), (Some(true), Some(-80.25)));
+        assert_eq!((d[3].unknown, d[3].novelty), (Some(true), None));
+        assert_eq!(d[2].stamp_ns, 20_000_000);
+        assert_eq!(d[2].log_time_ns, t0 + 20_000_000);
+        assert_eq!((d[2].phase_index, d[2].phase_filtered_index), (1, 0));
+        assert_eq!((d[2].confidence, d[2].flags), (Some(0.75), 256));
+        // read_mcap is unchanged by it: decisions are counted, not decoded.
+        let (_, rep) = read_mcap(&path).unwrap();
+        assert_eq!(rep.messages_by_topic[TOPIC_DECISION], 4);
     }
 
     #[test]

@@ -8,7 +8,7 @@ use ::mcap::records::Record;
 
 use super::cdr;
 use super::writer::Attachment;
-use super::{TOPIC_JOINTS, TOPIC_PHASE_LABEL, TOPIC_POSE, TOPIC_WRENCH};
+use super::{TOPIC_DECISION, TOPIC_JOINTS, TOPIC_PHASE_LABEL, TOPIC_POSE, TOPIC_WRENCH};
 use crate::{DEFAULT_PHASE_NAMES, RecordingError, Run, RunMeta};
 
 /// What [`read_mcap`] found besides the run.
@@ -47,6 +47,37 @@ pub fn read_mcap(path: &Path) -> Result<(Run, ReadReport), RecordingError> {
     read_mcap_bytes(&bytes, path)
 }
 
+/// One `lwr.PhaseDecision` of `/classifier/decision`, as [`read_decisions`] returns it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DecisionRecord {
+    /// Log time (receive time, ns since the Unix epoch).
+    pub log_time_ns: u64,
+    /// The message's `timestamp` (the controller's own time), ns.
+    pub stamp_ns: u64,
+    /// Raw decision, 0-based phase index.
+    pub phase_index: usize,
+    /// Filtered decision, 0-based phase index.
+    pub phase_filtered_index: usize,
+    /// Posterior of the raw decision (`None` when written as `null`).
+    pub confidence: Option<f64>,
+    /// The sample's subscriber-protocol flag bits.
+    pub flags: u32,
+    /// Unlike every trained phase; `None` in files that predate the key.
+    pub unknown: Option<bool>,
+    /// The best phase's log-likelihood; `None` when absent or written as `null`.
+    pub novelty: Option<f64>,
+}
+
+/// The decisions on `/classifier/decision` of a contactd recording, in log-time order (read like
+/// [`read_mcap`]: a truncated file gives the decisions of its complete chunks). A decision that
+/// does not decode as `lwr.PhaseDecision` is an error naming its index.
+pub fn read_decisions(path: &Path) -> Result<Vec<DecisionRecord>, RecordingError> {
+    let bytes = std::fs::read(path).map_err(|e| RecordingError::io(path, "read", e))?;
+    let (_, _, mut decisions) = read_inner(&bytes, path, true)?;
+    decisions.sort_by_key(|d| d.log_time_ns);
+    Ok(decisions)
+}
+
 #[derive(Default)]
 struct Collected {
     wrench: Vec<(u64, u64, [f64; 6])>,
@@ -61,11 +92,32 @@ struct Decoder<'p> {
     channels: HashMap<u16, (String, u16)>,
     counts: HashMap<String, usize>,
     out: Collected,
+    /// `Some` when the caller wants `/classifier/decision` decoded.
+    decisions: Option<Vec<DecisionRecord>>,
 }
 
 #[derive(serde::Deserialize)]
 struct LabelIn {
     phase: u8,
+}
+
+#[derive(serde::Deserialize)]
+struct StampIn {
+    sec: u64,
+    nsec: u64,
+}
+
+#[derive(serde::Deserialize)]
+struct DecisionIn {
+    timestamp: StampIn,
+    phase_index: usize,
+    phase_filtered_index: usize,
+    confidence: Option<f64>,
+    flags: u32,
+    #[serde(default)]
+    unknown: Option<bool>,
+    #[serde(default)]
+    novelty: Option<f64>,
 }
 
 impl Decoder<'_> {
@@ -130,6 +182,28 @@ impl Decoder<'_> {
                 let (_, q) = cdr::decode_joints(data).map_err(&err)?;
                 self.out.joints.push((log_time, q));
             }
+            TOPIC_DECISION if self.decisions.is_some() => {
+                expect("lwr.PhaseDecision")?;
+                let d: DecisionIn = serde_json::from_slice(data)
+                    .map_err(|e| err(format!("not an lwr.PhaseDecision: {e}")))?;
+                let stamp_ns = d
+                    .timestamp
+                    .sec
+                    .saturating_mul(1_000_000_000)
+                    .saturating_add(d.timestamp.nsec);
+                if let Some(v) = self.decisions.as_mut() {
+                    v.push(DecisionRecord {
+                        log_time_ns: log_time,
+                        stamp_ns,
+                        phase_index: d.phase_index,
+                        phase_filtered_index: d.phase_filtered_index,
+                        confidence: d.confidence,
+                        flags: d.flags,
+                        unknown: d.unknown,
+                        novelty: d.novelty,
+                    });
+                }
+            }
             // Classifier outputs and foreign topics are counted, not decoded.
             _ => {}
         }
@@ -139,6 +213,15 @@ impl Decoder<'_> {
 
 /// [`read_mcap`] over bytes in memory; `path` names the source in errors.
 pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), RecordingError> {
+    let (run, report, _) = read_inner(bytes, path, false)?;
+    Ok((run, report))
+}
+
+fn read_inner(
+    bytes: &[u8],
+    path: &Path,
+    want_decisions: bool,
+) -> Result<(Run, ReadReport, Vec<DecisionRecord>), RecordingError> {
     if bytes.len() < ::mcap::MAGIC.len() || &bytes[..::mcap::MAGIC.len()] != ::mcap::MAGIC {
         return Err(RecordingError::NotMcap {
             path: path.to_path_buf(),
@@ -160,6 +243,7 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
         channels: HashMap::new(),
         counts: HashMap::new(),
         out: Collected::default(),
+        decisions: want_decisions.then(Vec::new),
     };
     let mut footer = false;
     let mut first = true;
@@ -232,7 +316,7 @@ pub fn read_mcap_bytes(bytes: &[u8], path: &Path) -> Result<(Run, ReadReport), R
         report.messages_by_topic.insert(topic.clone(), *n as u64);
     }
     let run = build_run(dec.out, path, &mut report)?;
-    Ok((run, report))
+    Ok((run, report, dec.decisions.unwrap_or_default()))
 }
 
 fn apply(

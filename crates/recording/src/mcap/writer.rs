@@ -103,6 +103,19 @@ struct DecisionMsg<'a> {
     phase_filtered_index: usize,
     confidence: f64,
     flags: u32,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    novelty: Option<Novelty>,
+}
+
+/// How well the model knows a sample: the `unknown` and `novelty` fields of an
+/// `lwr.PhaseDecision` ([`SessionWriter::write_decision_with_novelty`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct Novelty {
+    /// The sample is unlike every phase the model was trained on (novelty below the model's
+    /// threshold); the decision names the nearest phase.
+    pub unknown: bool,
+    /// The best phase's log-likelihood (nats; written as `null` when not finite).
+    pub novelty: f64,
 }
 
 /// One `contactd.PriorExpected` message ([`SessionWriter::write_prior`]): the behaviour prior's
@@ -496,6 +509,32 @@ impl SessionWriter {
         confidence: f64,
         flags: u32,
     ) -> Result<(), RecordingError> {
+        self.write_decision_with_novelty(
+            log_time_ns,
+            stamp_ns,
+            phase_index,
+            phase,
+            phase_filtered_index,
+            confidence,
+            flags,
+            None,
+        )
+    }
+
+    /// [`SessionWriter::write_decision`] with the model's novelty (`unknown`, `novelty`);
+    /// `None` leaves both keys out, as in files of writers that predate them.
+    #[allow(clippy::too_many_arguments)] // as write_decision, one call per decision
+    pub fn write_decision_with_novelty(
+        &mut self,
+        log_time_ns: u64,
+        stamp_ns: u64,
+        phase_index: usize,
+        phase: &str,
+        phase_filtered_index: usize,
+        confidence: f64,
+        flags: u32,
+        novelty: Option<Novelty>,
+    ) -> Result<(), RecordingError> {
         self.channel(
             TOPIC_DECISION,
             "lwr.PhaseDecision",
@@ -512,6 +551,7 @@ impl SessionWriter {
             phase_filtered_index,
             confidence,
             flags,
+            novelty,
         };
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
