@@ -6,7 +6,8 @@
 //! ([`OnlineClassifier::skip`]) and the sample is flagged `GAP_FILLED`, so decisions stay
 //! aligned with controller time across losses. A `CONTROLLER_LOST` marker is passed on without
 //! touching the filter; a `CONTROLLER_RESTARTED` sample resets it (a new session is a new run).
-//! Without a model every output has `valid = false` and the `NO_MODEL` flag.
+//! Without a model every output has `valid = false` and the `NO_MODEL` flag. A valid output
+//! the model calls unknown (novelty below its threshold) gets `UNKNOWN_CONTACT` and is counted.
 //!
 //! With a behaviour prior ([`LivePrior`]) every measurement then goes through
 //! `PriorPredictor::step` on the controller's own clock (`fri_timestamp`: a replay at N× speed
@@ -133,6 +134,10 @@ impl ClassifyLoop {
             fl |= flags::NO_MODEL;
         }
         out.valid &= fl & flags::INVALID_WRENCH == 0;
+        if out.valid && out.unknown {
+            fl |= flags::UNKNOWN_CONTACT;
+            p.unknown_contact.fetch_add(1, Relaxed);
+        }
         let prior = self.prior.as_mut().map(|lp| {
             if fl & flags::CONTROLLER_RESTARTED != 0 {
                 lp.predictor.reset();
@@ -333,6 +338,66 @@ mod tests {
         s.fri_timestamp = 4.01;
         let p = l.classify(&s).prior.unwrap();
         assert!(p.valid && p.onset && p.time_since_contact_s == 0.0, "{p:?}");
+    }
+
+    /// A model with a novelty threshold: a valid output below it is flagged UNKNOWN_CONTACT and
+    /// counted; an invalid wrench never is, whatever the threshold; without a threshold nothing
+    /// is unknown.
+    #[test]
+    fn unknown_contact_is_flagged_and_counted_for_valid_outputs_only() {
+        use contactd_classifier::Model;
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/models/shore30.json");
+        let model = Model::load(&path).unwrap();
+        let with = |th: Option<f64>| {
+            let mut parts = model.parts().clone();
+            parts.confidence.novelty_threshold = th;
+            OnlineClassifier::new(&Model::from_parts(parts).unwrap())
+        };
+        let telemetry = || {
+            Arc::new(Telemetry::new(
+                [""; crate::telemetry::REJECT_SLOTS],
+                true,
+                false,
+            ))
+        };
+        // Above any log-likelihood: every valid output is unknown.
+        let t = telemetry();
+        let (_tx, rx) = rtrb::RingBuffer::new(4);
+        let mut l = ClassifyLoop::new(rx, None, None, Some(with(Some(1e9))), t.clone());
+        let mut s = sample(1, 0, 0, 0);
+        s.wrench = [0.1, -0.2, 9.0, 0.01, 0.0, 0.0];
+        let c = l.classify(&s);
+        assert!(c.output.valid && c.output.unknown);
+        assert!(c.flags & flags::UNKNOWN_CONTACT != 0);
+        let mut bad = sample(2, 0, 0, 0);
+        bad.wrench[0] = f32::INFINITY;
+        let c = l.classify(&bad);
+        assert!(!c.output.valid && c.flags & flags::UNKNOWN_CONTACT == 0);
+        assert_eq!(t.pipe.unknown_contact.load(Relaxed), 1);
+        assert_eq!(t.snapshot().classifier.unknown_contact, 1);
+        // The published novelty is the classifier's, and only for valid outputs.
+        let s3 = sample(3, 0, 0, 0);
+        let c = l.classify(&s3);
+        let wire = crate::publish::to_wire(&c);
+        assert!(wire.unknown());
+        assert_eq!(wire.novelty, Some(c.output.novelty));
+        let best = c.output.log_likelihood[..5]
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(
+            c.output.novelty, best,
+            "novelty is the best log-likelihood (what binary subscribers derive)"
+        );
+        assert_eq!(crate::publish::to_wire(&l.classify(&bad)).novelty, None);
+        // No threshold: never unknown.
+        let t = telemetry();
+        let (_tx, rx) = rtrb::RingBuffer::new(4);
+        let mut l = ClassifyLoop::new(rx, None, None, Some(with(None)), t.clone());
+        let c = l.classify(&s);
+        assert!(c.output.valid && c.flags & flags::UNKNOWN_CONTACT == 0);
+        assert_eq!(t.pipe.unknown_contact.load(Relaxed), 0);
     }
 
     #[test]

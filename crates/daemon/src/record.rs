@@ -2,7 +2,7 @@
 //!
 //! Contract: per measurement it writes the wrench, the truth label when the truth slot carries
 //! one, and — when the output is valid — the likelihoods/posteriors and the decision (with the
-//! sample's flags) and, when a prior is loaded and its output is valid, the expected wrench on
+//! sample's flags, `unknown` and the model's `novelty`) and, when a prior is loaded and its output is valid, the expected wrench on
 //! `/prior/expected` (`contactd.PriorExpected`); lost-controller markers, restarts, fallbacks, gaps and ring overflows go to
 //! the `/contactd/events` JSON topic. Log times are the receive time on `CLOCK_REALTIME`; the
 //! `stamp` is the controller's own timestamp. The writer is flushed at least every
@@ -16,7 +16,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
-use contactd_recording::mcap::{PriorMsg, SessionWriter, WriterOptions};
+use contactd_recording::mcap::{Novelty, PriorMsg, SessionWriter, WriterOptions};
 
 use crate::clock;
 use crate::sample::{ClassifiedSample, flags};
@@ -237,7 +237,11 @@ impl RecordLoop {
             let d = usize::from(o.decision);
             let name = self.phases.get(d).map(String::as_str).unwrap_or("");
             let confidence = o.posterior.get(d).copied().unwrap_or(0.0);
-            let r = self.writer.write_decision(
+            let novelty = Novelty {
+                unknown: c.flags & flags::UNKNOWN_CONTACT != 0,
+                novelty: o.novelty,
+            };
+            let r = self.writer.write_decision_with_novelty(
                 log_ns,
                 stamp_ns,
                 d,
@@ -245,6 +249,7 @@ impl RecordLoop {
                 usize::from(o.decision_filtered),
                 confidence,
                 c.flags,
+                Some(novelty),
             );
             self.note(r);
         }

@@ -154,6 +154,8 @@ pub struct PipelineCounters {
     pub gap_filled: AtomicU64,
     /// Measurements whose wrench was not finite.
     pub invalid_wrench: AtomicU64,
+    /// Valid outputs flagged UNKNOWN_CONTACT (novelty below the model's threshold).
+    pub unknown_contact: AtomicU64,
     /// Samples dropped because the classifier → publisher ring was full.
     pub publish_ring_drops: AtomicU64,
     /// Samples dropped because the classifier → recorder ring was full.
@@ -368,6 +370,10 @@ pub struct ClassifierSnapshot {
     pub gap_filled: u64,
     /// Measurements whose wrench was not finite.
     pub invalid_wrench: u64,
+    /// Samples flagged `UNKNOWN_CONTACT`: unlike every phase the model knows (0 for models
+    /// without a novelty threshold; absent from the status of daemons that predate it).
+    #[serde(default)]
+    pub unknown_contact: u64,
     /// Running CSR of the raw decisions against the truth slot (`null` without labels).
     pub csr_raw: Option<f64>,
     /// The same for the filtered decisions.
@@ -520,6 +526,7 @@ impl Telemetry {
                 classified: g(&p.classified),
                 gap_filled: g(&p.gap_filled),
                 invalid_wrench: g(&p.invalid_wrench),
+                unknown_contact: g(&p.unknown_contact),
                 csr_raw,
                 csr_filtered,
             },
@@ -575,7 +582,7 @@ impl Telemetry {
             target: "contactd::status",
             "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
-             drops fri/pub/rec {}/{}/{} | {} subscribers | {} recorded",
+             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded",
             f.datagrams,
             f.replied,
             f.answer_rate,
@@ -593,6 +600,7 @@ impl Telemetry {
             r.fri_to_classifier_drops,
             r.to_publisher_drops,
             r.to_recorder_drops,
+            s.classifier.unknown_contact,
             s.publish.subscribers,
             s.recorder.recorded,
         );

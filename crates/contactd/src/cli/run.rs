@@ -121,6 +121,13 @@ pub fn render_summary(summary: &Summary) -> String {
         "ring drops: FRI→classifier {}, →publisher {}, →recorder {}\n",
         r.fri_to_classifier_drops, r.to_publisher_drops, r.to_recorder_drops
     ));
+    let c = &s.classifier;
+    if c.model_loaded {
+        out.push_str(&format!(
+            "classifier: {} samples, {} unknown contact, {} gap-filled, {} invalid wrench\n",
+            c.classified, c.unknown_contact, c.gap_filled, c.invalid_wrench
+        ));
+    }
     match &summary.recording {
         Some(p) => out.push_str(&format!(
             "recording: {} ({} samples)\n",
