@@ -1,6 +1,7 @@
 //! `contactd watch`: a terminal subscriber.
 //!
-//! Prints the live phase, a posterior bar, the margin, flags and, when the daemon forwards a
+//! Prints the live phase (`unknown (nearest: <phase>)` for samples flagged unknown contact), a
+//! posterior bar, the margin, flags and, when the daemon forwards a
 //! ground-truth label, a running contact-state recognition rate (CSR, filtered decision vs.
 //! truth) and, with `--prior`, the behaviour prior's deviation and time since contact. Lines
 //! are throttled to `--interval-ms`; the CSR counts every sample received.
@@ -126,12 +127,22 @@ fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
         Some(_) => " prior -".to_owned(),
         None => String::new(),
     };
+    // Unknown contact: the decision only names the nearest phase, so say that instead.
+    let shown = if s.unknown() {
+        format!("unknown (nearest: {})", name(phases, d))
+    } else {
+        name(phases, d).to_owned()
+    };
+    let fl: Vec<&str> = fl
+        .into_iter()
+        .filter(|&f| !(s.unknown() && f == "unknown_contact"))
+        .collect();
     format!(
         "seq {:>8} {}/{:<7} {:<12} [{}] {:4.2} margin {:>8.2} raw {:<12} truth {:<12} {}{}{}",
         s.seq,
         s.state.name(),
         s.quality.name(),
-        name(phases, d),
+        shown,
         bar(p, 20),
         p,
         s.margin_filtered,
@@ -189,6 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let interval = Duration::from_millis(args.interval_ms);
     let mut last_print: Option<Instant> = None;
     let mut last_decision = NO_DECISION;
+    let mut last_unknown = false;
     let mut score = Score::default();
     let mut n = 0u64;
     loop {
@@ -210,10 +222,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     continue;
                 }
                 let due = last_print.is_none_or(|t| contactd_daemon::clock::since(t) >= interval);
-                if due || s.decision_filtered != last_decision || s.flags != 0 {
+                // Unknown contact lasts many samples: its start and end are printed, not
+                // every sample of it (the other flags are rare events, printed each time).
+                let events = s.flags & !flags::UNKNOWN_CONTACT != 0;
+                if due
+                    || s.decision_filtered != last_decision
+                    || events
+                    || s.unknown() != last_unknown
+                {
                     writeln!(out, "{}", line(&s, &phases, &score))?;
                     last_print = Some(contactd_daemon::clock::instant());
                     last_decision = s.decision_filtered;
+                    last_unknown = s.unknown();
                 }
             }
             Some(Message::Resubscribed { lease_id }) if !args.json => {
@@ -271,5 +291,14 @@ mod tests {
         });
         let l = line(&s, &phases, &score);
         assert!(l.contains("prior dev   4.50 at  12.3 s"), "{l}");
+        assert!(!l.contains("unknown"), "{l}");
+        // Unknown contact: the phase column says so and names the nearest phase.
+        s.flags |= flags::UNKNOWN_CONTACT;
+        let l = line(&s, &phases, &score);
+        assert!(l.contains(" unknown (nearest: contact) ["), "{l}");
+        assert!(
+            l.contains("flags gap_filled") && !l.contains("unknown_contact"),
+            "{l}"
+        );
     }
 }
