@@ -19,4 +19,12 @@ pub enum SimError {
     },
     #[error("simulation of seed {seed} became non-finite at t = {t_s:.3} s")]
     NonFinite { seed: u64, t_s: f64 },
+    #[error("invalid anomaly: {key} = {value} {problem}")]
+    InvalidAnomaly {
+        key: &'static str,
+        value: String,
+        problem: &'static str,
+    },
+    #[error("unknown anomaly kind {0:?} (valid: sensor-offset, jam, collision, lost-peg)")]
+    UnknownAnomaly(String),
 }

@@ -17,6 +17,7 @@
 //!
 //! The model (equations and parameters) is described in `docs/notes/sim.md`.
 
+pub mod anomaly;
 mod error;
 pub mod kinematics;
 mod material;

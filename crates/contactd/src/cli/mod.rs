@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod anomaly;
 pub mod demo;
 pub mod eval;
 pub mod export;
@@ -47,6 +48,8 @@ pub enum Command {
     Export(export::Args),
     /// Simulate a labelled peg-in-hole run.
     Sim(sim::Args),
+    /// Copy a run with one anomaly in it (jam, collision, lost peg, sensor offset).
+    Anomaly(anomaly::Args),
     /// Plot a run, a training report, an evaluation or model outputs.
     Plot(plot::Args),
     /// Behaviour priors (GMM/GMR): train and evaluate.
@@ -65,6 +68,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Import(a) => import::run(a),
         Command::Export(a) => export::run(a),
         Command::Sim(a) => sim::run(a),
+        Command::Anomaly(a) => anomaly::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Prior(a) => prior::run(a),
     }
