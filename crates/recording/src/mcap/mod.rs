@@ -9,6 +9,10 @@
 //! | [`TOPIC_LIKELIHOODS`] `/classifier/likelihoods` | `lwr.PhaseLikelihoods` (`jsonschema`) | `json` |
 //! | [`TOPIC_DECISION`] `/classifier/decision` | `lwr.PhaseDecision` (`jsonschema`) | `json` |
 //!
+//! A decision may carry `unknown` and `novelty` (unknown contact: the sample is unlike every
+//! trained phase); files written before them lack both keys. [`read_mcap`] counts decisions,
+//! [`read_decisions`] decodes them.
+//!
 //! Times: `log_time` is the receive time (offline runs: `start_time_ns + t`), `publish_time` and
 //! the header stamp are the sample time. The run's metadata is a Metadata record named `"run"`
 //! ([`crate::RunMeta::to_flat`]); config, model and parameter files are attachments.
