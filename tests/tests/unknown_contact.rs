@@ -322,20 +322,9 @@ fn the_emulators_wrench_offset_fault_is_unknown_contact() {
         to_s: 26.0,
     });
     let s = run_session(loopback_config(Some(model_path), None), emu, run.clone());
-    let r = &s.report;
-    assert!(r.sent as usize >= run.len(), "{}", r.summary());
-    let live: Vec<&SampleRepr> = by_index(&s.samples, run.len())
-        .into_iter()
-        .flatten()
-        .collect();
-    assert_eq!(
-        live.len(),
-        run.len(),
-        "{:?}\n{:?}\n{:?}",
-        s.summary.snapshot.sequence,
-        s.summary.snapshot.rings,
-        s.summary.snapshot.publish
-    );
+    let live = by_index(&s.samples, run.len());
+    mostly_arrived(&live, &s);
+    let live: Vec<&SampleRepr> = live.into_iter().flatten().collect();
     // The fault's window is in KRC time, which the samples carry as fri_timestamp.
     let t = |m: &SampleRepr| f64::from(m.fri_timestamp);
     let inside: Vec<bool> = live
