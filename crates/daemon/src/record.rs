@@ -2,8 +2,8 @@
 //!
 //! Contract: per measurement it writes the wrench, the truth label when the truth slot carries
 //! one, and — when the output is valid — the likelihoods/posteriors and the decision (with the
-//! sample's flags, `unknown` and the model's `novelty`) and, when a prior is loaded and its output is valid, the expected wrench on
-//! `/prior/expected` (`contactd.PriorExpected`); lost-controller markers, restarts, fallbacks, gaps and ring overflows go to
+//! sample's flags, `unknown` and the model's `novelty`) and, when a prior is loaded and its
+//! output is valid, the expected wrench on `/prior/expected` (`contactd.PriorExpected`); lost-controller markers, restarts, fallbacks, gaps and ring overflows go to
 //! the `/contactd/events` JSON topic. Log times are the receive time on `CLOCK_REALTIME`; the
 //! `stamp` is the controller's own timestamp. The writer is flushed at least every
 //! `record.flush_interval` (≤ 0.5 s) so a crash loses at most that much; the file is finished
