@@ -8,7 +8,9 @@
 //! markers, restarts, fallbacks, gaps and ring overflows go to the `/contactd/events` JSON
 //! topic. With the CDR encoding the truth label is written when it changes and at the start of
 //! every file (it is piecewise constant; readers carry it forward, as `read_mcap` does); with
-//! JSON once per sample, as before. Log times are the receive time on `CLOCK_REALTIME`; the
+//! JSON once per sample, as before. The decision carries `unknown` (unknown contact) and the model's
+//! `novelty` in JSON; the CDR message carries unknown contact as its flag bit (the novelty is
+//! the largest of its log-likelihoods). Log times are the receive time on `CLOCK_REALTIME`; the
 //! `stamp` is the controller's own timestamp. The writer is flushed at least every
 //! `record.flush_interval` (≤ 0.5 s) so a crash loses at most that much. With a split
 //! (`record.split_every_s`, `record.split_bytes`) a new file starts at a sample boundary, every
@@ -25,7 +27,7 @@ use std::time::Duration;
 
 use contactd_recording::RecordingError;
 use contactd_recording::mcap::{
-    Attachment, ClassifierOutputMsg, FileTemplate, PriorMsg, RecordingSet, SplitPolicy,
+    Attachment, ClassifierOutputMsg, FileTemplate, Novelty, PriorMsg, RecordingSet, SplitPolicy,
     WriterOptions,
 };
 
@@ -347,7 +349,11 @@ impl RecordLoop {
                         &o.posterior_filtered[..n],
                     )?;
                     let name = self.phases.get(d).map(String::as_str).unwrap_or("");
-                    w.write_decision(
+                    let novelty = Novelty {
+                        unknown: c.flags & flags::UNKNOWN_CONTACT != 0,
+                        novelty: o.novelty,
+                    };
+                    w.write_decision_with_novelty(
                         log_ns,
                         stamp_ns,
                         d,
@@ -355,6 +361,7 @@ impl RecordLoop {
                         usize::from(o.decision_filtered),
                         confidence,
                         c.flags,
+                        Some(novelty),
                     )?;
                 }
             }
