@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SPLITS=${SPLITS:-20}
-CURVE_SPLITS=${CURVE_SPLITS:-"2:8 8:6 16:4"}
+CURVE_SPLITS=${CURVE_SPLITS-"2:8 8:6 16:4"}
 OUT=${OUT:-target/generalization}
 PYTHON=${PYTHON:-.venv/bin/python}
 mkdir -p "$OUT"
@@ -50,10 +50,13 @@ def stats(v):
 summary, md = {}, ["# Generalization over many splits", ""]
 for mat in ["shore30", "shore6"]:
     for f in sorted(out.glob(f"{mat}-k*.jsonl"), key=lambda p: int(p.stem.split("-k")[1].split("-")[0])):
-        if "peers" in f.stem:
+        # Only the splits themselves (not the peers or variant files beside them).
+        if not f.stem.split("-k")[1].isdigit():
             continue
         k = int(f.stem.split("-k")[1])
         splits = rows(f)
+        if not splits:
+            continue
         peers = {r["split"]: r for r in rows(out / f"{mat}-k{k}-peers.jsonl")}
         peers_t = {r["split"]: r for r in rows(out / f"{mat}-k{k}-peers-tared.jsonl")}
         methods = {"ours": [s["csr"] for s in splits], "ours (filtered)": [s["csr_filtered"] for s in splits]}
