@@ -194,6 +194,13 @@ fn restarted_controller_is_taken_up_without_restarting_the_daemon() {
     );
     let t = handle.telemetry();
     assert_eq!(t.fri.session.restarts.load(Relaxed), 1);
+    // The RT thread pushes the lost marker before it copies its session counters into the
+    // telemetry, and the marker reaches us through two other threads: on a stalled host the
+    // copy can come after the marker does. Wait for it (bounded) instead of racing it.
+    let until = Instant::now() + Duration::from_secs(5);
+    while t.fri.session.lost.load(Relaxed) < 2 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     assert_eq!(t.fri.session.lost.load(Relaxed), 2);
     assert_eq!(
         t.fri.replied.load(Relaxed),
