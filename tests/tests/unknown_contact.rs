@@ -204,11 +204,11 @@ fn a_jam_is_unknown_contact_on_the_wire_in_the_status_and_in_the_recording() {
     );
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("jam.mcap");
-    let s = run_session(
-        loopback_config(Some(model_path), Some(&rec)),
-        mon_replay(10.0),
-        run.clone(),
-    );
+    // The JSON decision channel carries `unknown` and `novelty` by name; the default CDR
+    // channel carries the flag bit (tests/tests/record_rotation.rs reads that layout).
+    let mut raw = loopback_raw(Some(model_path), Some(&rec));
+    raw.record.classifier_encoding = Some("json".into());
+    let s = run_session(valid(raw), mon_replay(10.0), run.clone());
     let n = run.len();
     let live = by_index(&s.samples, n);
     mostly_arrived(&live, &s);
