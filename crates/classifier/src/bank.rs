@@ -77,6 +77,37 @@ pub(crate) struct Bank {
 pub(crate) type Scores = Vec<Option<[f64; MAX_PHASES]>>;
 
 impl Bank {
+    /// The bank a trained model scores with.
+    pub(crate) fn of_model(model: &crate::Model) -> Bank {
+        Bank {
+            scaling: model.scaling().clone(),
+            rate_hz: model.sample_rate_hz(),
+            mixtures: model.mixtures().to_vec(),
+            log_prior: model.priors().values.iter().map(|p| p.ln()).collect(),
+        }
+    }
+
+    /// Pooled CSR of the raw decisions and of `filter`'s, over `runs`.
+    pub(crate) fn csr_pair(
+        &self,
+        phases: &[String],
+        filter: &FilterParams,
+        runs: &[Prepared],
+    ) -> (f64, f64) {
+        let mut raw = Confusion::new(phases);
+        let mut filt = Confusion::new(phases);
+        for run in runs {
+            let s = self.score(run);
+            raw.merge(&confusion(phases, &run.labels, &self.decide(&s)));
+            filt.merge(&confusion(
+                phases,
+                &run.labels,
+                &decide_filtered(filter, &s),
+            ));
+        }
+        (raw.csr(), filt.csr())
+    }
+
     /// Log-likelihood per phase for every sample of `run` (the same arithmetic as the online
     /// classifier: tare, then standardisation, then the scorer).
     pub(crate) fn score(&self, run: &Prepared) -> Scores {

@@ -11,7 +11,7 @@
 //!   the best reported. That is the paper's procedure; it selects on the data it reports, so
 //!   it is optimistic and labelled so.
 
-use crate::bank::{Bank, confusion, decide_filtered};
+use crate::bank::{Bank, confusion};
 use crate::cfc::Cfc;
 use crate::data::Prepared;
 use crate::error::ClassifierError;
@@ -317,17 +317,10 @@ fn baseline_rows(
         curve: vec![],
     });
 
+    // Baselines are filtered with our filter's parameters on their own training durations.
     let score_bank = |bank: &Bank, data: &crate::data::FitData| -> (f64, f64) {
-        let mut raw = Confusion::new(phases);
-        let mut filt = Confusion::new(phases);
-        let f = model.filter();
-        let fp = crate::train::fold_filter(data, &crate::train::FilterChoice::of(f));
-        for run in test {
-            let s = bank.score(run);
-            raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
-            filt.merge(&confusion(phases, &run.labels, &decide_filtered(&fp, &s)));
-        }
-        (raw.csr(), filt.csr())
+        let fp = crate::train::fold_filter(data, &crate::train::FilterChoice::of(model.filter()));
+        bank.csr_pair(phases, &fp, test)
     };
     let reg = 1e-6;
 
@@ -373,27 +366,11 @@ fn baseline_rows(
         match crate::train::train(&dg, train, None) {
             Ok((m, _)) => {
                 let time = t0.elapsed().as_secs_f64();
-                let bank = Bank {
-                    scaling: m.scaling().clone(),
-                    rate_hz: rate,
-                    mixtures: m.mixtures().to_vec(),
-                    log_prior: m.priors().values.iter().map(|p| p.ln()).collect(),
-                };
-                let mut raw = Confusion::new(phases);
-                let mut filt = Confusion::new(phases);
-                for run in test {
-                    let s = bank.score(run);
-                    raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
-                    filt.merge(&confusion(
-                        phases,
-                        &run.labels,
-                        &decide_filtered(m.filter(), &s),
-                    ));
-                }
+                let (csr, csrf) = Bank::of_model(&m).csr_pair(phases, m.filter(), test);
                 rows.push(BaselineRow {
                     name: "diagonal GMM, M by cross-validation".into(),
-                    csr: raw.csr(),
-                    csr_filtered: Some(filt.csr()),
+                    csr,
+                    csr_filtered: Some(csrf),
                     train_time_s: time,
                     config: m.config().to_string(),
                     note: "the same CV search as ours, on the wrench with diagonal covariances only; filtered with its own CV filter".into(),
@@ -456,27 +433,11 @@ fn baseline_rows(
     }
 
     // Ours, from the model (scored above through classify_run, recomputed here for the row).
-    let mut raw = Confusion::new(phases);
-    let mut filt = Confusion::new(phases);
-    let bank = Bank {
-        scaling: model.scaling().clone(),
-        rate_hz: rate,
-        mixtures: model.mixtures().to_vec(),
-        log_prior: model.priors().values.iter().map(|p| p.ln()).collect(),
-    };
-    for run in test {
-        let s = bank.score(run);
-        raw.merge(&confusion(phases, &run.labels, &bank.decide(&s)));
-        filt.merge(&confusion(
-            phases,
-            &run.labels,
-            &decide_filtered(model.filter(), &s),
-        ));
-    }
+    let (csr, csrf) = Bank::of_model(model).csr_pair(phases, model.filter(), test);
     rows.push(BaselineRow {
         name: "ours (default training: CV over tare, features, M and covariance, one-SE rule, forward filter)".into(),
-        csr: raw.csr(),
-        csr_filtered: Some(filt.csr()),
+        csr,
+        csr_filtered: Some(csrf),
         train_time_s: report.map_or(f64::NAN, |r| r.time_total_s),
         config: format!(
             "{}; filter stage cap={} ({} stages) leak={:e} ({}) tempering={} floor={}",

@@ -139,7 +139,13 @@ pub struct FeatureState {
     a_fast: f64,
     a_slow: f64,
     a_spread: f64,
-    started: bool,
+    /// What the run has seen so far; [`FeatureState::reset`] clears only this.
+    history: Option<History>,
+}
+
+/// The averages of [`FeatureSet::Context`], started from the run's first sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct History {
     level: [f64; 3],
     fz_fast: f64,
     fz_slow: f64,
@@ -164,34 +170,13 @@ impl FeatureState {
             a_fast: a(TREND_FAST_TAU_S),
             a_slow: a(TREND_SLOW_TAU_S),
             a_spread: a(SPREAD_TAU_S),
-            started: false,
-            level: [0.0; 3],
-            fz_fast: 0.0,
-            fz_slow: 0.0,
-            mean_f: [0.0; 2],
-            var_f: 0.0,
-            mean_t: [0.0; 2],
-            var_t: 0.0,
+            history: None,
         }
     }
 
     /// Forgets the history (a new run or controller session).
     pub fn reset(&mut self) {
-        *self = FeatureState::new_like(self);
-    }
-
-    fn new_like(s: &FeatureState) -> FeatureState {
-        FeatureState {
-            started: false,
-            level: [0.0; 3],
-            fz_fast: 0.0,
-            fz_slow: 0.0,
-            mean_f: [0.0; 2],
-            var_f: 0.0,
-            mean_t: [0.0; 2],
-            var_t: 0.0,
-            ..*s
-        }
+        self.history = None;
     }
 
     /// Maps the next tared wrench of the sequence to its features, in place.
@@ -204,35 +189,44 @@ impl FeatureState {
         let [fx, fy, fz, tx, ty, _] = *x;
         let fxy = (fx * fx + fy * fy).sqrt();
         let txy = (tx * tx + ty * ty).sqrt();
-        if !self.started {
-            self.started = true;
-            self.level = [fxy, fz, txy];
-            self.fz_fast = fz;
-            self.fz_slow = fz;
-            self.mean_f = [fx, fy];
-            self.mean_t = [tx, ty];
-        } else {
-            for (l, v) in self.level.iter_mut().zip([fxy, fz, txy]) {
-                *l += self.a_level * (v - *l);
+        match self.history.as_mut() {
+            None => {
+                self.history = Some(History {
+                    level: [fxy, fz, txy],
+                    fz_fast: fz,
+                    fz_slow: fz,
+                    mean_f: [fx, fy],
+                    var_f: 0.0,
+                    mean_t: [tx, ty],
+                    var_t: 0.0,
+                });
             }
-            self.fz_fast += self.a_fast * (fz - self.fz_fast);
-            self.fz_slow += self.a_slow * (fz - self.fz_slow);
-            let a = self.a_spread;
-            // Exponentially weighted mean and variance of the lateral vectors (West's update).
-            let (dfx, dfy) = (fx - self.mean_f[0], fy - self.mean_f[1]);
-            self.mean_f = [self.mean_f[0] + a * dfx, self.mean_f[1] + a * dfy];
-            self.var_f = (1.0 - a) * (self.var_f + a * (dfx * dfx + dfy * dfy));
-            let (dtx, dty) = (tx - self.mean_t[0], ty - self.mean_t[1]);
-            self.mean_t = [self.mean_t[0] + a * dtx, self.mean_t[1] + a * dty];
-            self.var_t = (1.0 - a) * (self.var_t + a * (dtx * dtx + dty * dty));
+            Some(h) => {
+                for (l, v) in h.level.iter_mut().zip([fxy, fz, txy]) {
+                    *l += self.a_level * (v - *l);
+                }
+                h.fz_fast += self.a_fast * (fz - h.fz_fast);
+                h.fz_slow += self.a_slow * (fz - h.fz_slow);
+                // Exponentially weighted mean and variance of the lateral vectors (West's update).
+                let a = self.a_spread;
+                for (mean, var, v) in [
+                    (&mut h.mean_f, &mut h.var_f, [fx, fy]),
+                    (&mut h.mean_t, &mut h.var_t, [tx, ty]),
+                ] {
+                    let d = [v[0] - mean[0], v[1] - mean[1]];
+                    *mean = [mean[0] + a * d[0], mean[1] + a * d[1]];
+                    *var = (1.0 - a) * (*var + a * (d[0] * d[0] + d[1] * d[1]));
+                }
+            }
         }
+        let Some(h) = &self.history else { return };
         *x = [
-            self.level[0],
-            self.level[1],
-            self.level[2],
-            self.fz_fast - self.fz_slow,
-            0.5 * (self.var_f + FORCE_SPREAD_FLOOR_N * FORCE_SPREAD_FLOOR_N).ln(),
-            0.5 * (self.var_t + TORQUE_SPREAD_FLOOR_NM * TORQUE_SPREAD_FLOOR_NM).ln(),
+            h.level[0],
+            h.level[1],
+            h.level[2],
+            h.fz_fast - h.fz_slow,
+            0.5 * (h.var_f + FORCE_SPREAD_FLOOR_N * FORCE_SPREAD_FLOOR_N).ln(),
+            0.5 * (h.var_t + TORQUE_SPREAD_FLOOR_NM * TORQUE_SPREAD_FLOOR_NM).ln(),
         ];
     }
 }

@@ -544,8 +544,7 @@ struct Candidate {
 /// Everything a CV search needs, prepared once.
 struct CvContext<'a> {
     phases: &'a [String],
-    tares: Vec<f64>,
-    /// Per tare window: the prepared training and validation runs.
+    /// Per tare window (`cfg.tare_grid`): the prepared training and validation runs.
     train: Vec<Vec<Prepared>>,
     val: Vec<Vec<Prepared>>,
     folds: Vec<cv::Fold>,
@@ -714,7 +713,7 @@ impl CvContext<'_> {
                     }
                 }
                 let mut row = CvRow {
-                    tare_s: self.tares[cands[c].tare],
+                    tare_s: self.cfg.tare_grid[cands[c].tare],
                     config: cands[c].mix,
                     stage,
                     cv_csr: None,
@@ -1097,7 +1096,7 @@ fn train_inner(
             "training runs have different sample rates {rates:?}; the filter uses {rate} Hz"
         ));
     }
-    let tares = cfg.tare_grid.clone();
+    let tares = &cfg.tare_grid;
     let prepare = |runs: &[Run], tare: f64, what: &'static str| {
         runs.iter()
             .map(|r| Prepared::new(r, &phases, tare, rate, what))
@@ -1192,7 +1191,6 @@ fn train_inner(
                 .collect::<Result<_, _>>()?;
             let ctx = CvContext {
                 phases: &phases,
-                tares: tares.clone(),
                 train,
                 val,
                 folds,
@@ -1233,7 +1231,6 @@ fn train_inner(
                 cv_csr_filtered: Some(fb.cv_csr_filtered),
                 confidence: Some(confidence),
             };
-            drop(held);
             table = rows;
             sel
         }
@@ -1330,7 +1327,7 @@ fn train_inner(
 fn search(ctx: &CvContext<'_>, total: &AtomicUsize, tick: &(dyn Fn() + Sync)) -> Vec<Scored> {
     let cfg = ctx.cfg;
     let per = ctx.folds.len() * ctx.phases.len();
-    let nt = ctx.tares.len();
+    let nt = cfg.tare_grid.len();
     let mut scored: Vec<Scored> = Vec::new();
     let run = |cands: Vec<Candidate>, stage: u8, scored: &mut Vec<Scored>| {
         total.fetch_add(cands.len() * per, Ordering::Relaxed);
