@@ -6,14 +6,15 @@
 //!
 //! Contracts:
 //! - **Training never sees test runs.** [`train::train`] takes training runs and optional
-//!   validation runs; model selection is by leave-one-run-out CV over the training runs (or the
+//!   validation runs; model selection is by run-grouped k-fold CV over the training runs (or the
 //!   validation runs), each fold fitting scaling, mixtures and durations on its own fitting
-//!   runs only. The paper's own selection (M by test CSR) exists only as a labelled baseline in
+//!   runs only; calibration and the novelty threshold come from the same held-out folds. The paper's own selection (M by test CSR) exists only as a labelled baseline in
 //!   [`eval`].
 //! - **Deterministic.** Same runs, configuration and seed → the same model, whatever the thread
 //!   count; [`OnlineClassifier`] gives bit-identical outputs for identical inputs.
 //! - **The online path never allocates** after [`OnlineClassifier::new`], never panics, and a
-//!   non-finite wrench gives `Output::valid == false` without touching any state.
+//!   non-finite wrench gives `Output::valid == false` without touching any state (tare and the
+//!   causal feature state included).
 //! - **Model files are validated on load** ([`Model::load`]); errors name the field, phase or
 //!   mixture. [`classify_run`] is exactly the daemon's per-sample computation.
 //! - Indices in [`Output`] are 0-based into [`Model::phases`]; phase label = index + 1.
@@ -59,5 +60,6 @@ pub use online::{MARGIN_CAP, OnlineClassifier, Output, classify_run};
 pub const MAX_PHASES: usize = 8;
 // The per-sample softmax and filter take their exponentials four phases at a time.
 const _: () = assert!(MAX_PHASES.is_multiple_of(4));
-/// Feature dimension: the wrench fx fy fz tx ty tz, or six features computed from it.
+/// Feature dimension: the wrench fx fy fz tx ty tz, or six features computed from it (and, for
+/// `context`, from its recent history).
 pub const DIM: usize = 6;
