@@ -23,9 +23,10 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crate::clock;
+use crate::health::HealthRepr;
 use crate::protocol::{
     self, AckRepr, Encoding, Kind, NakReason, NakRepr, Packet, ParseError, Request, RequestBody,
-    SampleRepr, SubscribeRepr,
+    SampleRepr, SubscribeRepr, subscribe_options,
 };
 
 /// Biggest datagram the client reads.
@@ -137,6 +138,9 @@ pub struct SubscribeOptions {
     pub attempts: u32,
     /// Renew in a background thread (turn off only to test lease expiry).
     pub auto_renew: bool,
+    /// Also receive the daemon's link-health records ([`Message::Health`]; SUBSCRIBE option
+    /// `health`). A daemon that predates them sends none.
+    pub health: bool,
 }
 
 impl Default for SubscribeOptions {
@@ -149,6 +153,7 @@ impl Default for SubscribeOptions {
             reply_timeout: Duration::from_millis(300),
             attempts: 5,
             auto_renew: true,
+            health: false,
         }
     }
 }
@@ -161,6 +166,8 @@ impl Default for SubscribeOptions {
 pub enum Message {
     /// One sample (from either encoding).
     Sample(SampleRepr),
+    /// A link-health record (only with [`SubscribeOptions::health`]).
+    Health(HealthRepr),
     /// The daemon had forgotten the lease; a new one was taken (samples may have been missed).
     Resubscribed {
         /// The new lease id.
@@ -377,6 +384,11 @@ impl Subscriber {
                 filter: 0,
                 decimation: self.opts.decimation,
                 lease_ms,
+                options: if self.opts.health {
+                    subscribe_options::HEALTH
+                } else {
+                    0
+                },
             }),
         };
         let Answer::Ack(ack) = self.exchange(&req, 0, "SUBSCRIBE")? else {
@@ -484,7 +496,7 @@ impl Subscriber {
         send_request(&self.sock, self.daemon, &req, 0, &mut Vec::new())
     }
 
-    /// Waits up to `timeout` for the next sample. `Ok(None)` = nothing arrived in time.
+    /// Waits up to `timeout` for the next sample (or health record, when asked for). `Ok(None)` = nothing arrived in time.
     /// Renewal ACKs are consumed silently; undecodable datagrams are counted
     /// ([`Subscriber::malformed`]) and skipped.
     ///
@@ -512,13 +524,15 @@ impl Subscriber {
             self.last_len = n;
             let d = &self.buf[..n];
             if d.first() == Some(&b'{') {
-                match SampleRepr::from_json(d) {
-                    Ok(s) => return Ok(Some(Message::Sample(s))),
-                    Err(_) => {
-                        self.malformed += 1;
-                        continue;
-                    }
+                if let Ok(s) = SampleRepr::from_json(d) {
+                    return Ok(Some(Message::Sample(s)));
                 }
+                // Health records are rare (1/s): tried only when the text is not a sample.
+                if let Ok(h) = HealthRepr::from_json(d) {
+                    return Ok(Some(Message::Health(h)));
+                }
+                self.malformed += 1;
+                continue;
             }
             let Ok(pkt) = Packet::new_checked(d) else {
                 self.malformed += 1;
@@ -527,6 +541,10 @@ impl Subscriber {
             match pkt.kind() {
                 Kind::Sample | Kind::SamplePrior => match SampleRepr::parse(d) {
                     Ok(s) => return Ok(Some(Message::Sample(s))),
+                    Err(_) => self.malformed += 1,
+                },
+                Kind::Health => match HealthRepr::parse(d) {
+                    Ok(h) => return Ok(Some(Message::Health(h))),
                     Err(_) => self.malformed += 1,
                 },
                 Kind::Nak => {

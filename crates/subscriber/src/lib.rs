@@ -5,6 +5,8 @@
 //! - [`protocol`]: the message layouts (SUBSCRIBE, RENEW, UNSUBSCRIBE, STATUS, ACK, NAK,
 //!   SAMPLE, SAMPLE_PRIOR, STATUS_REPLY and the JSON sample), parse and emit, the flag bits.
 //!   Sans-IO: no socket, no clock.
+//! - [`health`]: the link-health record (kind `0x12` and its JSON form), sent to leases that
+//!   ask for it.
 //! - [`client`]: a blocking client over `std::net::UdpSocket` ([`client::Subscriber`],
 //!   [`client::status`]), used by `contactd watch`, `contactd demo` and the tests.
 //!
@@ -15,6 +17,7 @@
 
 pub mod client;
 mod clock;
+pub mod health;
 pub mod protocol;
 
 pub use protocol::{Encoding, SampleRepr};

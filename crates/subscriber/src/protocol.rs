@@ -67,7 +67,8 @@ mod field {
     pub(super) const SUB_FILTER: usize = 13;
     pub(super) const SUB_DECIMATION: Range<usize> = 14..16;
     pub(super) const SUB_LEASE_MS: Range<usize> = 16..20;
-    pub(super) const SUB_END: usize = SUB_LEASE_MS.end;
+    pub(super) const SUB_OPTIONS: usize = 20;
+    pub(super) const SUB_END: usize = SUB_OPTIONS + 1;
 
     // RENEW / UNSUBSCRIBE body.
     pub(super) const LEASE_ID: Range<usize> = 12..20;
@@ -225,6 +226,8 @@ pub enum Kind {
     Sample,
     /// Daemon → client: a binary per-sample message with the prior block (encoding 2).
     SamplePrior,
+    /// Daemon → client: a link-health record (binary; only to leases that asked for health).
+    Health,
     /// Daemon → client: a request was accepted.
     Ack,
     /// Daemon → client: a request was refused.
@@ -244,6 +247,7 @@ impl From<u8> for Kind {
             0x04 => Kind::Status,
             0x10 => Kind::Sample,
             0x11 => Kind::SamplePrior,
+            0x12 => Kind::Health,
             0x81 => Kind::Ack,
             0x82 => Kind::Nak,
             0x84 => Kind::StatusReply,
@@ -261,6 +265,7 @@ impl From<Kind> for u8 {
             Kind::Status => 0x04,
             Kind::Sample => 0x10,
             Kind::SamplePrior => 0x11,
+            Kind::Health => 0x12,
             Kind::Ack => 0x81,
             Kind::Nak => 0x82,
             Kind::StatusReply => 0x84,
@@ -707,13 +712,13 @@ impl fmt::Display for EmitError {
 
 impl std::error::Error for EmitError {}
 
-fn le_u16(b: &[u8]) -> u16 {
+pub(crate) fn le_u16(b: &[u8]) -> u16 {
     u16::from_le_bytes([b[0], b[1]])
 }
-fn le_u32(b: &[u8]) -> u32 {
+pub(crate) fn le_u32(b: &[u8]) -> u32 {
     u32::from_le_bytes([b[0], b[1], b[2], b[3]])
 }
-fn le_u64(b: &[u8]) -> u64 {
+pub(crate) fn le_u64(b: &[u8]) -> u64 {
     let mut a = [0u8; 8];
     a.copy_from_slice(&b[..8]);
     u64::from_le_bytes(a)
@@ -818,6 +823,16 @@ pub struct SubscribeRepr {
     pub decimation: u16,
     /// Requested lease in ms; 0 = the daemon's default. The daemon clamps it.
     pub lease_ms: u32,
+    /// [`subscribe_options`] bits (byte 20, formerly padding: 0 from older clients, ignored by
+    /// older daemons). Unknown bits are ignored.
+    pub options: u8,
+}
+
+/// Bits of the SUBSCRIBE `options` byte (offset 20).
+pub mod subscribe_options {
+    /// Also send this lease the link-health record (kind `0x12`, or JSON `"type":"health"`
+    /// for JSON leases) once a second and when the warning level rises.
+    pub const HEALTH: u8 = 1;
 }
 
 impl Default for SubscribeRepr {
@@ -827,6 +842,7 @@ impl Default for SubscribeRepr {
             filter: 0,
             decimation: 1,
             lease_ms: 0,
+            options: 0,
         }
     }
 }
@@ -933,6 +949,7 @@ impl Request {
                     filter,
                     decimation: le_u16(&buf[field::SUB_DECIMATION]),
                     lease_ms: le_u32(&buf[field::SUB_LEASE_MS]),
+                    options: buf[field::SUB_OPTIONS],
                 })
             }
             Kind::Renew | Kind::Unsubscribe => {
@@ -1013,6 +1030,7 @@ impl Request {
                 buf[field::SUB_FILTER] = s.filter;
                 buf[field::SUB_DECIMATION].copy_from_slice(&s.decimation.to_le_bytes());
                 buf[field::SUB_LEASE_MS].copy_from_slice(&s.lease_ms.to_le_bytes());
+                buf[field::SUB_OPTIONS] = s.options;
             }
             RequestBody::Renew { lease_id } | RequestBody::Unsubscribe { lease_id } => {
                 buf[field::LEASE_ID].copy_from_slice(&lease_id.to_le_bytes());
@@ -2266,6 +2284,7 @@ mod tests {
                     filter: 0,
                     decimation: 10,
                     lease_ms: 3000,
+                    options: subscribe_options::HEALTH,
                 }),
             },
             Request {
@@ -2602,9 +2621,11 @@ mod tests {
 
         #[test]
         fn subscribe_round_trips(id in any::<u32>(), enc in proptest::option::of(0u8..3),
-                                 dec in any::<u16>(), lease in any::<u32>(), pad in 0usize..1400) {
+                                 dec in any::<u16>(), lease in any::<u32>(), opt in any::<u8>(),
+                                 pad in 0usize..1400) {
             let r = Request { request_id: id, body: RequestBody::Subscribe(SubscribeRepr {
-                encoding: enc.and_then(Encoding::from_code), filter: 0, decimation: dec, lease_ms: lease }) };
+                encoding: enc.and_then(Encoding::from_code), filter: 0, decimation: dec, lease_ms: lease,
+                options: opt }) };
             let mut buf = [0u8; 1500];
             let n = r.emit(&mut buf, pad).unwrap();
             prop_assert_eq!(Request::parse(&buf[..n]).unwrap(), r);
