@@ -39,6 +39,7 @@ pub mod classify;
 pub mod clock;
 pub mod config;
 mod error;
+pub mod health;
 pub mod load;
 pub mod publish;
 pub mod record;
@@ -214,6 +215,7 @@ impl Daemon {
             &mut threads,
             Arc::clone(&telemetry),
             publisher.stats_reader(),
+            publisher.health_sender(),
             rings.latency.1,
             Arc::clone(&stop_telemetry),
             cfg.telemetry.status_interval,
@@ -341,12 +343,31 @@ impl OtherSourceLog {
     }
 }
 
-/// The telemetry thread: merges latency histograms, copies the publisher's figures, logs the
-/// status line.
+/// What the link-health monitor reads from the telemetry for one tick.
+fn health_input(t: &Telemetry, reply: telemetry::Percentiles) -> health::HealthInput {
+    let f = &t.fri;
+    health::HealthInput {
+        realtime_ns: clock::realtime_ns(),
+        accepted: f.session.accepted.load(Ordering::Relaxed),
+        replied: f.replied.load(Ordering::Relaxed),
+        missing: f.session.missing.load(Ordering::Relaxed),
+        connected: f.connected.load(Ordering::Relaxed),
+        fri_state: f.state.load(Ordering::Relaxed),
+        fri_quality: f.quality.load(Ordering::Relaxed),
+        period_s: f.stat.period_s(),
+        fri_timestamp: f.stat.timestamp(),
+        controller: f.stat.controller(),
+        reply,
+    }
+}
+
+/// The telemetry thread: merges latency histograms, copies the publisher's figures, makes the
+/// link-health record (each tick, see [`health`]), logs the status line.
 fn spawn_telemetry(
     threads: &mut Threads,
     t: Arc<Telemetry>,
     publisher: publish::StatsReader,
+    health_out: publish::HealthSender,
     mut drain: LatencyDrain,
     stop: Arc<AtomicBool>,
     status_interval: Option<Duration>,
@@ -355,10 +376,18 @@ fn spawn_telemetry(
     let h = spawn_named(name, move || -> Ended {
         let mut last_status = clock::mono_ns();
         let mut other = OtherSourceLog::default();
+        let mut monitor = health::HealthMonitor::new(health::HealthConfig::default());
+        let mut window = telemetry::new_histogram();
         while !stop.load(Ordering::Relaxed) {
             std::thread::park_timeout(Duration::from_millis(50));
-            drain.drain_into(&t);
+            drain.drain_into_window(&t, Some(&mut window));
             t.set_publish(publisher.stats());
+            let inp = health_input(&t, telemetry::Percentiles::of(&window));
+            if let Some(h) = monitor.tick(clock::mono_ns(), &inp) {
+                window.reset();
+                t.set_health(h);
+                health_out.send(h);
+            }
             other.tick(&t, clock::mono_ns());
             if let Some(iv) = status_interval {
                 let now = clock::mono_ns();

@@ -260,6 +260,8 @@ impl<C: Clock> RtLoop<C> {
         // Wire codes fit a byte (FRI states 0..=2, qualities 0..=3).
         c.state.store(msr.state.to_wire() as u8, Relaxed);
         c.quality.store(msr.quality.to_wire() as u8, Relaxed);
+        // The controller's own link figures, for the link-health record (relaxed stores only).
+        c.store_stat(&msr);
         if matches!(outcome, Accepted::Restart { .. }) {
             fl |= flags::CONTROLLER_RESTARTED;
         }

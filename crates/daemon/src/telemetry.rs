@@ -17,11 +17,12 @@
 
 use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 
 use contactd_fri::session::SessionCounters;
-use contactd_fri::wire::{FriQuality, FriState};
+use contactd_fri::wire::{FriQuality, FriState, MsrRepr};
+use contactd_subscriber::health::{ControllerStat, HealthRepr};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
@@ -81,6 +82,8 @@ pub struct FriCounters {
     pub connected: AtomicBool,
     /// The session's own counters, copied after every step ([`FriCounters::copy_session`]).
     pub session: SessionCopy,
+    /// The newest measurement's `intf.stat`, period and timestamp ([`FriCounters::store_stat`]).
+    pub stat: StatCopy,
     rt_memory_locked: AtomicBool,
     /// SCHED_FIFO priority in force (0 = none).
     rt_fifo_priority: AtomicU8,
@@ -130,6 +133,42 @@ impl SourceCell {
     }
 }
 
+/// The controller's own link figures from the newest fresh measurement, as `f32` bits in
+/// atomics (the FRI thread stores them with a few relaxed stores; a reader may see fields of
+/// two neighbouring measurements, which is harmless for figures averaged over 100 packets).
+#[derive(Debug, Default)]
+pub struct StatCopy {
+    answer_rate: AtomicU32,
+    latency: AtomicU32,
+    jitter: AtomicU32,
+    miss_rate: AtomicU32,
+    miss_counter: AtomicU32,
+    period: AtomicU32,
+    timestamp: AtomicU32,
+}
+
+impl StatCopy {
+    /// The controller's `intf.stat`.
+    pub fn controller(&self) -> ControllerStat {
+        let f = |a: &AtomicU32| f32::from_bits(a.load(Relaxed));
+        ControllerStat {
+            answer_rate: f(&self.answer_rate),
+            latency_s: f(&self.latency),
+            jitter_s: f(&self.jitter),
+            miss_rate: f(&self.miss_rate),
+            miss_counter: self.miss_counter.load(Relaxed),
+        }
+    }
+    /// `desiredMsrSampleTime`, s (0 before the first measurement).
+    pub fn period_s(&self) -> f32 {
+        f32::from_bits(self.period.load(Relaxed))
+    }
+    /// The controller's timestamp, s.
+    pub fn timestamp(&self) -> f32 {
+        f32::from_bits(self.timestamp.load(Relaxed))
+    }
+}
+
 /// An atomic copy of `contactd_fri::session::SessionCounters`.
 #[derive(Debug, Default)]
 pub struct SessionCopy {
@@ -172,6 +211,22 @@ impl FriCounters {
         c.restarts.store(s.restarts, Relaxed);
         c.fallbacks.store(s.fallbacks, Relaxed);
         c.lost.store(s.lost, Relaxed);
+    }
+
+    /// Stores the measurement's `intf.stat`, period and timestamp (FRI thread; seven relaxed
+    /// stores, no allocation, no lock).
+    #[inline]
+    pub fn store_stat(&self, msr: &MsrRepr) {
+        let s = &self.stat;
+        let st = &msr.stat;
+        s.answer_rate.store(st.answer_rate.to_bits(), Relaxed);
+        s.latency.store(st.latency.to_bits(), Relaxed);
+        s.jitter.store(st.jitter.to_bits(), Relaxed);
+        s.miss_rate.store(st.miss_rate.to_bits(), Relaxed);
+        s.miss_counter.store(st.miss_counter, Relaxed);
+        s.period
+            .store(msr.desired_msr_sample_time.to_bits(), Relaxed);
+        s.timestamp.store(msr.timestamp.to_bits(), Relaxed);
     }
 
     /// Stores what the RT setup achieved (FRI thread, before its loop).
@@ -286,6 +341,12 @@ pub struct PublishStats {
     pub leases_expired: u64,
     /// "wrench received → datagram sent" latency (ns).
     pub latency_ns: Percentiles,
+    /// Link-health datagrams sent to leases that asked for them.
+    #[serde(default)]
+    pub health_sent: u64,
+    /// Link-health records dropped because the publisher was behind (never blocks telemetry).
+    #[serde(default)]
+    pub health_dropped: u64,
 }
 
 impl Percentiles {
@@ -313,6 +374,7 @@ pub struct Telemetry {
     pub pipe: PipelineCounters,
     reply_latency: Mutex<Histogram<u64>>,
     publish: Mutex<Option<PublishStats>>,
+    health: Mutex<Option<HealthRepr>>,
     reject_names: [&'static str; REJECT_SLOTS],
     started_mono_ns: u64,
     model_loaded: bool,
@@ -351,6 +413,10 @@ pub struct Snapshot {
     /// Daemon threads that ended before shutdown (0 in a healthy daemon).
     #[serde(default)]
     pub threads_failed: u64,
+    /// The newest link-health record (the subscriber protocol's HEALTH in its JSON form, §7c);
+    /// absent before the first one and from daemons that predate it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub health: Option<HealthRepr>,
     /// The publisher's figures at the moment of a STATUS reply (only in STATUS replies).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub publisher: Option<PublishStats>,
@@ -507,6 +573,7 @@ impl Telemetry {
             pipe: PipelineCounters::default(),
             reply_latency: Mutex::new(new_histogram()),
             publish: Mutex::new(None),
+            health: Mutex::new(None),
             reject_names,
             started_mono_ns: crate::clock::mono_ns(),
             model_loaded,
@@ -535,6 +602,18 @@ impl Telemetry {
         if let Ok(mut p) = self.publish.lock() {
             *p = Some(stats);
         }
+    }
+
+    /// Stores the newest link-health record (the status query's `health`).
+    pub fn set_health(&self, h: HealthRepr) {
+        if let Ok(mut p) = self.health.lock() {
+            *p = Some(h);
+        }
+    }
+
+    /// The newest link-health record.
+    pub fn health(&self) -> Option<HealthRepr> {
+        self.health.lock().ok().and_then(|h| *h)
     }
 
     /// Rejections by reason name (only non-zero ones).
@@ -622,6 +701,7 @@ impl Telemetry {
             },
             rt: f.rt_applied(),
             threads_failed: g(&p.threads_failed),
+            health: self.health(),
             publisher: None,
         }
     }
@@ -757,8 +837,22 @@ impl LatencyExchange {
 impl LatencyDrain {
     /// Merges every handed-over histogram into `telemetry` and returns them, reset.
     pub fn drain_into(&mut self, telemetry: &Telemetry) {
+        self.drain_into_window(telemetry, None);
+    }
+
+    /// As [`LatencyDrain::drain_into`], also adding each batch to `window` (the link-health
+    /// window's reply times).
+    pub fn drain_into_window(
+        &mut self,
+        telemetry: &Telemetry,
+        mut window: Option<&mut Histogram<u64>>,
+    ) {
         while let Ok(mut h) = self.full.pop() {
             telemetry.merge_reply_latency(&h);
+            if let Some(w) = window.as_deref_mut() {
+                // Same bounds (both from `new_histogram`), so `add` cannot fail.
+                let _ = w.add(&*h);
+            }
             h.reset();
             let _ = self.empty.push(h);
         }

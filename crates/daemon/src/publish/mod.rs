@@ -20,6 +20,10 @@
 //!   wants it and every static destination.
 //! - A send error never stops the fan-out; it is counted. ICMP errors surfacing on the socket
 //!   (e.g. a subscriber's port closed) are counted and ignored.
+//! - Link-health records ([`HealthSender`], from the telemetry thread) go to every confirmed
+//!   lease that asked for them (SUBSCRIBE option `health`), binary or JSON by the lease's
+//!   encoding; never to static destinations. The sender never blocks: a full channel drops the
+//!   record and counts it (`health_dropped`).
 //! - Latency "wrench received (`sample.recv_mono_ns`) → datagram sent" is recorded per
 //!   datagram in an hdrhistogram with fixed bounds (1 ns ..= 60 s, 3 significant digits).
 
@@ -35,6 +39,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use contactd_fri::wire::{FriQuality, FriState};
+use contactd_subscriber::health::{HEALTH_LEN, HealthRepr};
 use hdrhistogram::Histogram;
 
 pub use crate::config::{PublishConfig, RawPublish, StaticDestination};
@@ -132,6 +137,8 @@ fn build_stats(shared: &Shared) -> PublishStats {
         leases_confirmed: c.confirmed,
         leases_expired: c.expired,
         latency_ns,
+        health_sent: g(&shared.health_sent),
+        health_dropped: g(&shared.health_dropped),
     }
 }
 
@@ -147,6 +154,8 @@ struct Shared {
     sent_bytes: AtomicU64,
     send_errors: AtomicU64,
     recv_errors: AtomicU64,
+    health_sent: AtomicU64,
+    health_dropped: AtomicU64,
     control: Mutex<ControlCounters>,
     hist: Mutex<Histogram<u64>>,
     notify: tokio::sync::Notify,
@@ -162,6 +171,26 @@ impl PublishNotifier {
         self.0.notify.notify_one();
     }
 }
+
+/// Hands link-health records to the publisher from another thread; never blocks.
+#[derive(Clone, Debug)]
+pub struct HealthSender {
+    tx: tokio::sync::mpsc::Sender<HealthRepr>,
+    shared: Arc<Shared>,
+}
+
+impl HealthSender {
+    /// Queues `h` for every lease that asked for health; a full queue (the publisher is
+    /// behind by several records) drops it and counts it.
+    pub fn send(&self, h: HealthRepr) {
+        if self.tx.try_send(h).is_err() {
+            self.shared.health_dropped.fetch_add(1, Relaxed);
+        }
+    }
+}
+
+/// Link-health records queued between the telemetry thread and the publisher.
+const HEALTH_QUEUE: usize = 8;
 
 /// Reads the publisher's figures from any thread.
 #[derive(Clone, Debug)]
@@ -179,6 +208,7 @@ impl StatsReader {
 pub struct PublisherHandle {
     local_addr: SocketAddr,
     shared: Arc<Shared>,
+    health: HealthSender,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<JoinHandle<crate::threads::Ended>>,
 }
@@ -195,6 +225,10 @@ impl PublisherHandle {
     /// A reader of the figures for another thread (the daemon's telemetry thread).
     pub fn stats_reader(&self) -> StatsReader {
         StatsReader(self.shared.clone())
+    }
+    /// Where the telemetry thread hands link-health records.
+    pub fn health_sender(&self) -> HealthSender {
+        self.health.clone()
     }
     /// A handle the producer can use to wake the publisher after each push.
     pub fn notifier(&self) -> PublishNotifier {
@@ -477,6 +511,8 @@ impl Publisher {
             sent_bytes: AtomicU64::new(0),
             send_errors: AtomicU64::new(0),
             recv_errors: AtomicU64::new(0),
+            health_sent: AtomicU64::new(0),
+            health_dropped: AtomicU64::new(0),
             control: Mutex::new(ControlCounters::default()),
             hist: Mutex::new(hist),
             notify: tokio::sync::Notify::new(),
@@ -496,6 +532,7 @@ impl Publisher {
             .build()
             .map_err(PublishError::Thread)?;
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel();
+        let (health_tx, health_rx) = tokio::sync::mpsc::channel(HEALTH_QUEUE);
         let drain = Duration::from_micros(cfg.drain_interval_us);
         let task = Task {
             control,
@@ -510,6 +547,7 @@ impl Publisher {
             },
             json: Vec::with_capacity(2048),
             lat: Vec::with_capacity(4096),
+            health_rx,
         };
         let thread = crate::threads::spawn_named("contactd-publish", move || {
             runtime.block_on(task.run(std_sock, stop_rx, drain));
@@ -518,6 +556,10 @@ impl Publisher {
         .map_err(PublishError::Thread)?;
         Ok(PublisherHandle {
             local_addr,
+            health: HealthSender {
+                tx: health_tx,
+                shared: shared.clone(),
+            },
             shared,
             stop: Some(stop_tx),
             thread: Some(thread),
@@ -537,6 +579,8 @@ struct Task {
     json: Vec<u8>,
     /// Latencies of the current drain, recorded under one histogram lock.
     lat: Vec<u64>,
+    /// Link-health records from the telemetry thread.
+    health_rx: tokio::sync::mpsc::Receiver<HealthRepr>,
 }
 
 fn now() -> Duration {
@@ -587,6 +631,7 @@ impl Task {
                     }
                 },
                 _ = shared.notify.notified() => self.drain(&socket),
+                Some(h) = self.health_rx.recv() => self.send_health(&socket, &h),
                 _ = tick.tick() => {
                     self.drain(&socket);
                     // Leases also expire on the drain tick: with a busy ring the expiry timer
@@ -665,6 +710,33 @@ impl Task {
                 }
             }
         }
+    }
+
+    /// Sends a link-health record to every confirmed lease that asked for it.
+    fn send_health(&mut self, socket: &tokio::net::UdpSocket, h: &HealthRepr) {
+        let mut bin = [0u8; HEALTH_LEN];
+        h.emit(&mut bin);
+        let mut json: Option<Vec<u8>> = None;
+        let (mut sent, mut errors) = (0, 0);
+        for l in self.control.table().iter() {
+            if !(l.confirmed && l.health) {
+                continue;
+            }
+            let p: &[u8] = match l.encoding {
+                Encoding::Json => json.get_or_insert_with(|| {
+                    let mut v = Vec::with_capacity(1024);
+                    h.write_json(&mut v);
+                    v
+                }),
+                Encoding::Binary | Encoding::BinaryPrior => &bin,
+            };
+            match socket.try_send_to(p, l.addr) {
+                Ok(_) => sent += 1,
+                Err(_) => errors += 1,
+            }
+        }
+        self.shared.health_sent.fetch_add(sent, Relaxed);
+        self.shared.send_errors.fetch_add(errors, Relaxed);
     }
 
     /// Pops everything in the ring and fans each sample out.

@@ -17,7 +17,7 @@ use std::hash::{DefaultHasher, Hash, Hasher};
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use contactd_subscriber::protocol::{Encoding, NakReason, SubscribeRepr};
+use contactd_subscriber::protocol::{Encoding, NakReason, SubscribeRepr, subscribe_options};
 
 /// Offset of the decimation field in SUBSCRIBE (the detail of a `BadValue` NAK).
 const DECIMATION_OFFSET: u32 = 14;
@@ -75,6 +75,8 @@ pub struct Lease {
     pub expires: Duration,
     /// Whether the holder has confirmed (sent RENEW) and receives samples.
     pub confirmed: bool,
+    /// The holder asked for link-health records (SUBSCRIBE option `health`).
+    pub health: bool,
 }
 
 impl Lease {
@@ -213,6 +215,7 @@ impl SubscriptionTable {
             lease,
             expires: now + self.cfg.pending_timeout.min(lease),
             confirmed: false,
+            health: req.options & subscribe_options::HEALTH != 0,
         };
         self.slots[slot] = Some(l);
         Ok(l)
@@ -382,6 +385,7 @@ mod tests {
             filter: 0,
             decimation: 0,
             lease_ms: 0,
+            options: 0,
         };
         let l = t.subscribe(s(0), addr(1), &req).unwrap();
         assert_eq!(
@@ -435,6 +439,7 @@ mod tests {
             lease: s(1),
             expires: s(1),
             confirmed: true,
+            health: false,
         };
         let got: Vec<u64> = (0..21).filter(|&q| l.wants(q)).collect();
         assert_eq!(got, vec![0, 5, 10, 15, 20]);
