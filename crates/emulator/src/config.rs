@@ -351,6 +351,10 @@ pub struct FaultConfig {
     pub delay_ms: f64,
     /// Uniform random extra delay 0..jitter_ms of every measurement (order kept), ms.
     pub jitter_ms: f64,
+    /// A scripted rising jitter: `jitter_ms` grows by this much per second of link time
+    /// (since the first measurement), up to 1000 ms. 0 = constant jitter.
+    #[serde(default)]
+    pub jitter_ramp_ms_per_s: f64,
     /// Probability that a reply is dropped before the KRC sees it (return path loss).
     pub reply_loss: f64,
     /// Local address of the foreign socket. An allow-list by IP needs another IP:
@@ -375,6 +379,7 @@ impl Default for FaultConfig {
             foreign: 0.0,
             delay_ms: 0.0,
             jitter_ms: 0.0,
+            jitter_ramp_ms_per_s: 0.0,
             reply_loss: 0.0,
             foreign_bind: SocketAddr::from(([127, 0, 0, 2], 0)),
             wrench_offset: None,
@@ -388,6 +393,7 @@ impl FaultConfig {
         self.fate_sum() == 0.0
             && self.delay_ms == 0.0
             && self.jitter_ms == 0.0
+            && self.jitter_ramp_ms_per_s == 0.0
             && self.reply_loss == 0.0
             && self.wrench_offset.is_none()
     }
@@ -404,7 +410,8 @@ impl FaultConfig {
     }
 
     /// Applies a `key=value,key=value` spec (as on the command line) on top of `self`.
-    /// Keys: `loss dup reorder corrupt truncate wrong_id foreign delay_ms jitter_ms reply_loss seed`
+    /// Keys: `loss dup reorder corrupt truncate wrong_id foreign delay_ms jitter_ms
+    /// jitter_ramp_ms_per_s reply_loss seed`
     /// and `wrench_offset=AXIS:VALUE[/AXIS:VALUE...]@FROM..TO` (see [`WrenchOffset`]).
     ///
     /// # Errors
@@ -443,12 +450,14 @@ impl FaultConfig {
                 "foreign" => &mut self.foreign,
                 "delay_ms" => &mut self.delay_ms,
                 "jitter_ms" => &mut self.jitter_ms,
+                "jitter_ramp_ms_per_s" => &mut self.jitter_ramp_ms_per_s,
                 "reply_loss" => &mut self.reply_loss,
                 _ => {
                     return Err(ConfigError::FaultSpec {
                         item: item.to_owned(),
                         reason: "unknown key; valid: loss dup reorder corrupt truncate wrong_id \
-                                 foreign delay_ms jitter_ms reply_loss seed wrench_offset"
+                                 foreign delay_ms jitter_ms jitter_ramp_ms_per_s reply_loss seed \
+                                 wrench_offset"
                             .to_owned(),
                     });
                 }
@@ -489,6 +498,7 @@ impl FaultConfig {
         for (key, v) in [
             ("faults.delay_ms", self.delay_ms),
             ("faults.jitter_ms", self.jitter_ms),
+            ("faults.jitter_ramp_ms_per_s", self.jitter_ramp_ms_per_s),
         ] {
             if !(0.0..=1000.0).contains(&v) {
                 return Err(ConfigError::range(key, v, "0.0..=1000.0"));

@@ -21,7 +21,9 @@
 //! `estExtTcpFT` of every measurement whose `intf.timestamp` lies in its window, before the
 //! fate is applied; `FaultCounts::wrench_offset` counts those measurements.
 //!
-//! `delay_ms` and `jitter_ms` delay every datagram (fixed + uniform 0..jitter); the link stays
+//! `delay_ms` and `jitter_ms` delay every datagram (fixed + uniform 0..jitter; with
+//! `jitter_ramp_ms_per_s` the jitter grows linearly from the first datagram on, a scripted
+//! rising jitter that walks the KRC's quality down from PERFECT); the link stays
 //! FIFO (a datagram is never delivered before one submitted earlier), so only `reorder` reorders
 //! and the counts stay exact. `reply_loss` drops replies before the judge sees them.
 //!
@@ -172,6 +174,8 @@ pub struct FaultInjector {
     queue: VecDeque<Delivery>,
     held: Option<Delivery>,
     last_at: Duration,
+    /// When the first measurement was submitted (the origin of `jitter_ramp_ms_per_s`).
+    first_at: Option<Duration>,
     counts: FaultCounts,
     log: Vec<FaultRecord>,
     log_cap: usize,
@@ -186,6 +190,7 @@ impl FaultInjector {
             queue: VecDeque::with_capacity(256),
             held: None,
             last_at: Duration::ZERO,
+            first_at: None,
             counts: FaultCounts::default(),
             log: Vec::new(),
             log_cap: 0,
@@ -316,8 +321,12 @@ impl FaultInjector {
 
     fn delivery_time(&mut self, now: Duration) -> Duration {
         let mut extra_ms = self.cfg.delay_ms;
-        if self.cfg.jitter_ms > 0.0 {
-            extra_ms += self.rng.random::<f64>() * self.cfg.jitter_ms;
+        let first = *self.first_at.get_or_insert(now);
+        let jitter_ms = (self.cfg.jitter_ms
+            + self.cfg.jitter_ramp_ms_per_s * now.saturating_sub(first).as_secs_f64())
+        .min(1000.0);
+        if jitter_ms > 0.0 {
+            extra_ms += self.rng.random::<f64>() * jitter_ms;
         }
         let at = if extra_ms > 0.0 {
             self.counts.delayed += 1;
@@ -525,6 +534,52 @@ mod tests {
         }
         assert_eq!(seqs, vec![1, 0, 3, 2, 5, 4]);
         assert_eq!(f.counts().reordered, 3);
+    }
+
+    /// The scripted rising jitter: the extra delay stays within 0..jitter_ms + ramp × t and its
+    /// spread grows with t (mean absolute deviation of uniform 0..J is J/4).
+    #[test]
+    fn jitter_ramp_rises_linearly_from_the_first_datagram() {
+        let cfg = FaultConfig {
+            seed: 3,
+            jitter_ramp_ms_per_s: 1.0,
+            ..FaultConfig::default()
+        };
+        let mut f = FaultInjector::new(&cfg);
+        let t0 = Duration::from_secs(100);
+        let mut extra = Vec::new();
+        // 10 ms period for 8 s: the ramp reaches 8 ms, below the period, so FIFO never binds.
+        for k in 0..800u64 {
+            let now = t0 + Duration::from_millis(10 * k);
+            f.submit(now, &datagram(k as u16));
+            for d in drain(&mut f, now + Duration::from_secs(1)) {
+                extra.push(((now - t0).as_secs_f64(), (d.at - now).as_secs_f64() * 1e3));
+            }
+        }
+        assert_eq!(extra.len(), 800);
+        for &(t, ms) in &extra {
+            assert!((0.0..=t * 1.0 + 1e-9).contains(&ms), "{ms} ms at {t} s");
+        }
+        let mad = |from: f64| {
+            let v: Vec<f64> = extra
+                .iter()
+                .filter(|(t, _)| (from..from + 1.0).contains(t))
+                .map(|&(_, ms)| ms)
+                .collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            v.iter().map(|x| (x - m).abs()).sum::<f64>() / v.len() as f64
+        };
+        // Around t = 1.5 s the jitter is ≈ 1.5 ms (MAD ≈ 0.375), around 6.5 s ≈ 6.5 ms (≈ 1.6).
+        assert!(
+            mad(1.0) < 0.6 && mad(6.0) > 1.2,
+            "{} {}",
+            mad(1.0),
+            mad(6.0)
+        );
+        assert!(cfg.validate().is_ok() && !cfg.is_clean());
+        let mut bad = cfg;
+        bad.jitter_ramp_ms_per_s = -1.0;
+        assert!(bad.validate().is_err());
     }
 
     #[test]

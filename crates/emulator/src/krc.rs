@@ -37,8 +37,8 @@ use crate::faults::Fate;
 use crate::judge::{Judge, Match, SentInfo, Stats, quality_of};
 use crate::model::{LwrState, STATIC_JOINTS, lwr_state};
 use crate::report::{
-    Percentiles, QualityReport, Report, RunReport, ScriptReport, Transition, TransitionReason,
-    ViolationKind, Violations, ns_histogram,
+    Percentiles, QualityChange, QualityReport, Report, RunReport, ScriptReport, Transition,
+    TransitionReason, ViolationKind, Violations, ns_histogram,
 };
 use crate::source::Replay;
 
@@ -126,6 +126,7 @@ pub struct Krc {
     rtt: Histogram<u64>,
     quality_time: [f64; 4],
     quality_changes: u64,
+    quality_timeline: Vec<QualityChange>,
     transitions: Vec<Transition>,
     events: VecDeque<KrcEvent>,
     events_dropped: u64,
@@ -179,6 +180,7 @@ impl Krc {
             rtt: ns_histogram(),
             quality_time: [0.0; 4],
             quality_changes: 0,
+            quality_timeline: Vec::new(),
             transitions: Vec::new(),
             events: VecDeque::with_capacity(EVENT_CAPACITY),
             events_dropped: 0,
@@ -456,6 +458,7 @@ impl Krc {
                 ok_s: q[2],
                 perfect_s: q[3],
                 changes: self.quality_changes,
+                timeline: self.quality_timeline.clone(),
             },
             final_state: Some(self.state),
             violations: self.violations,
@@ -554,6 +557,14 @@ impl Krc {
                     to: q,
                 });
                 self.quality_changes += 1;
+                if self.quality_timeline.len() < TRANSITION_CAPACITY {
+                    self.quality_timeline.push(QualityChange {
+                        t_s: self.since_epoch(now),
+                        krc_time_s: self.krc_time(),
+                        from: self.quality,
+                        to: q,
+                    });
+                }
                 self.quality = q;
             }
             if self.state == KrcState::Cmd && self.quality < self.cfg.fallback_below {

@@ -239,7 +239,7 @@ pub struct Transition {
 }
 
 /// Time spent at each quality level while the interface was open, and the final level.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct QualityReport {
     /// Quality in the last measurement sent.
     pub final_level: Option<QualityLevel>,
@@ -253,6 +253,25 @@ pub struct QualityReport {
     pub unacceptable_s: f64,
     /// Level changes.
     pub changes: u64,
+    /// Every level change in order (at most 10 000), with its time on both clocks: the
+    /// timeline a remote's own view (its health records carry the controller's timestamp,
+    /// `krc_time_s`) is compared against.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub timeline: Vec<QualityChange>,
+}
+
+/// One quality level change of the KRC's rating.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QualityChange {
+    /// Wall (or virtual) time since the emulator started, s.
+    pub t_s: f64,
+    /// KRC time (periods × T), s: the `intf.timestamp` of the first measurement that carries
+    /// the new level.
+    pub krc_time_s: f64,
+    /// Old level.
+    pub from: QualityLevel,
+    /// New level.
+    pub to: QualityLevel,
 }
 
 /// How the KRL program ended.
