@@ -11,10 +11,12 @@ Speaks version 1 of the subscriber protocol (docs/subscriber-protocol.md):
   4. each 256-byte SAMPLE (320-byte SAMPLE_PRIOR with --prior) is decoded with `struct` and one
      line is printed per sample;
   5. UNSUBSCRIBE on exit (Ctrl-C, --count or --duration reached).
+  With --health the SUBSCRIBE sets option bit 1 (byte 20) and the 128-byte HEALTH records
+  (kind 0x12, once a second and when the daemon's warning rises) are decoded too.
 
 Usage:
   python3 examples/subscriber.py [--daemon 127.0.0.1:49950] [--decimate N] [--prior]
-                                 [--count N] [--duration SECONDS]
+                                 [--health] [--count N] [--duration SECONDS]
 
 Output, one line per sample, then a summary line:
   seq=1234 fri_seq=1234 state=MON quality=PERFECT decision=contact filtered=contact margin=3.210 truth=2 flags=0x0 unknown=0 novelty=-2.000
@@ -24,6 +26,8 @@ Output, one line per sample, then a summary line:
   with --prior the line goes on with the prior block:
   ... prior_flags=0x3 deviation=2.310 t_contact=12.500 expected_fz=8.750 std_fz=1.250
   (deviation, expected_fz and std_fz are nan when the prior has no prediction, bit 0x1 unset)
+  with --health, one line per health record:
+  health seq=12 level=warning reasons=jitter_high,jitter_rising state=CMD quality=PERFECT answered=100/100 reply_p99_us=41.0 ctrl_jitter_ms=0.560 ctrl_latency_ms=1.020 jitter_trend_ms_per_s=0.125 eta_s=3.5
   summary received=200 lease_id=0x... phases=approach,contact,...
 """
 
@@ -37,7 +41,13 @@ import time
 MAGIC = b"CDSP"
 VERSION = 1
 SUBSCRIBE, RENEW, UNSUBSCRIBE = 0x01, 0x02, 0x03
-SAMPLE, SAMPLE_PRIOR, ACK, NAK = 0x10, 0x11, 0x81, 0x82
+SAMPLE, SAMPLE_PRIOR, HEALTH, ACK, NAK = 0x10, 0x11, 0x12, 0x81, 0x82
+HEALTH_LEN = 128
+OPTION_HEALTH = 1  # SUBSCRIBE byte 20
+LEVELS = {0: "ok", 1: "warning", 2: "degraded"}
+REASONS = [(1, "reply_time_high"), (2, "jitter_high"), (4, "jitter_rising"), (8, "latency_high"),
+           (16, "answer_rate_low"), (32, "measurements_missing"), (64, "quality_dropped"),
+           (128, "no_controller")]
 SUBSCRIBE_MIN_LEN, CONTROL_MIN_LEN, SAMPLE_LEN, SAMPLE_PRIOR_LEN = 512, 32, 256, 320
 ENCODING_BINARY, ENCODING_BINARY_PRIOR = 0, 2
 NO_DECISION = 0xFF
@@ -59,14 +69,21 @@ assert struct.calcsize(SAMPLE_FMT) == SAMPLE_LEN - 8
 # 2 in_contact, 4 onset, 8 beyond_horizon, 16 no_prior), 4 reserved bytes.
 PRIOR_FMT = "<6f6fffI4x"
 assert struct.calcsize(PRIOR_FMT) == SAMPLE_PRIOR_LEN - SAMPLE_LEN
+# HEALTH (kind 0x12, docs/subscriber-protocol.md §7c) after the prefix: seq u64, realtime_ns u64,
+# window_s f32, level u8, trigger u8, state u8, quality u8, reasons u32, period_s f32,
+# fri_timestamp f32, accepted/replied/missing u32, answer_rate f32, reply p50/p99/p999/max u32 ns,
+# controller answer_rate/latency_s/jitter_s/miss_rate f32, miss_counter u32, trend window_s,
+# reply_p99 ns/s, jitter s/s, latency s/s, answer_rate 1/s, jitter_eta_s f32, 8 reserved bytes.
+HEALTH_FMT = "<QQfBBBBIffIIIfIIIIffffIffffff8x"
+assert struct.calcsize(HEALTH_FMT) == HEALTH_LEN - 8
 
 
 def header(kind, request_id):
     return MAGIC + bytes([VERSION, kind, 0, 0]) + struct.pack("<I", request_id)
 
 
-def subscribe_msg(request_id, decimation, encoding=ENCODING_BINARY):
-    body = header(SUBSCRIBE, request_id) + struct.pack("<BBHI", encoding, 0, decimation, 0)
+def subscribe_msg(request_id, decimation, encoding=ENCODING_BINARY, options=0):
+    body = header(SUBSCRIBE, request_id) + struct.pack("<BBHIB", encoding, 0, decimation, 0, options)
     return body.ljust(SUBSCRIBE_MIN_LEN, b"\0")
 
 
@@ -106,12 +123,27 @@ def refused(d):
     return "refused: %s (detail %d)" % (NAK_REASONS.get(reason, reason), detail)
 
 
+def health_line(d):
+    h = struct.unpack_from(HEALTH_FMT, d, 8)
+    seq, level, state, quality, reasons = h[0], h[3], h[5], h[6], h[7]
+    accepted, replied, p99 = h[10], h[11], h[15]
+    ctrl_latency, ctrl_jitter, jitter_trend, eta = h[19], h[20], h[25], h[28]
+    names = ",".join(n for b, n in REASONS if reasons & b) or "-"
+    return ("health seq=%d level=%s reasons=%s state=%s quality=%s answered=%d/%d reply_p99_us=%.1f"
+            " ctrl_jitter_ms=%.3f ctrl_latency_ms=%.3f jitter_trend_ms_per_s=%.3f eta_s=%.1f"
+            % (seq, LEVELS.get(level, level), names, STATES.get(state, "none"),
+               QUALITIES.get(quality, "none"), replied, accepted, p99 / 1e3, ctrl_jitter * 1e3,
+               ctrl_latency * 1e3, jitter_trend * 1e3, eta))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--daemon", default="127.0.0.1:49950")
     ap.add_argument("--decimate", type=int, default=1)
     ap.add_argument("--prior", action="store_true",
                     help="subscribe with encoding 2 (SAMPLE_PRIOR) and print the prior block")
+    ap.add_argument("--health", action="store_true",
+                    help="also receive and print the link-health records (kind 0x12)")
     ap.add_argument("--count", type=int, default=0, help="stop after N samples (0 = never)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0 = never)")
     args = ap.parse_args()
@@ -122,7 +154,8 @@ def main():
     rid = int.from_bytes(os.urandom(4), "little")
     encoding = ENCODING_BINARY_PRIOR if args.prior else ENCODING_BINARY
     want_kind, want_len = (SAMPLE_PRIOR, SAMPLE_PRIOR_LEN) if args.prior else (SAMPLE, SAMPLE_LEN)
-    kind, d = exchange(sock, subscribe_msg(rid, args.decimate, encoding), rid)
+    options = OPTION_HEALTH if args.health else 0
+    kind, d = exchange(sock, subscribe_msg(rid, args.decimate, encoding, options), rid)
     if kind == NAK:
         raise SystemExit("SUBSCRIBE " + refused(d))
     lease_id, lease_ms, _, phases = parse_ack(d)
@@ -156,6 +189,9 @@ def main():
                 continue
             if d[5] == NAK and d[12] == 3:  # unknown_lease: lease lost, stop
                 raise SystemExit("lease lost")
+            if d[5] == HEALTH and len(d) == HEALTH_LEN:
+                print(health_line(d))
+                continue
             if d[5] != want_kind or len(d) != want_len:
                 continue  # renewal ACKs
             f = struct.unpack_from(SAMPLE_FMT, d, 8)

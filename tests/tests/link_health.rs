@@ -139,7 +139,13 @@ fn rising_jitter_warns_before_the_controller_downgrades() {
         .unwrap_or_else(|| panic!("the ramp must downgrade the link: {timeline:?}"));
     // ... and the daemon's first jitter warning, on the same clock, with the link still PERFECT.
     let jitter = reasons::JITTER_HIGH | reasons::JITTER_RISING;
-    let warned = health_bin
+    // Records before the link was first rated PERFECT are the start-up (the KRC's figures
+    // over its first few packets, quality not yet rated): the warning that counts comes after.
+    let rated = health_bin
+        .iter()
+        .position(|h| h.fri_quality == PERFECT)
+        .expect("the daemon saw PERFECT");
+    let warned = health_bin[rated..]
         .iter()
         .find(|h| h.reasons & jitter != 0)
         .unwrap_or_else(|| panic!("no jitter warning in {health_bin:#?}"));

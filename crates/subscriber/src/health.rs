@@ -710,6 +710,18 @@ mod tests {
         assert_eq!(&b[92..96], &3u32.to_le_bytes());
         assert_eq!(&b[116..120], &3.0f32.to_le_bytes());
         assert!(b[120..].iter().all(|&x| x == 0));
+        // The whole datagram as §7c prints it (also what examples/subscriber.py's
+        // `struct.pack(HEALTH_FMT, ...)` of the same values gives).
+        let golden = "43445350011200002a00000000000000\
+                      0080900c268a7e180000803f01010203\
+                      060000000ad7233c0000484164000000\
+                      64000000000000000000803fa8610000\
+                      60ea0000905f0100c0d401000000803f\
+                      6f12833a0ad7233a0000000003000000\
+                      0000804000007a436f1203396f128339\
+                      00000000000040400000000000000000";
+        let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
+        assert_eq!(hex, golden);
     }
 
     #[test]

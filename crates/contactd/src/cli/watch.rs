@@ -7,6 +7,10 @@
 //! are throttled to `--interval-ms`; the CSR counts every sample received.
 //! `--json` prints every sample's raw JSON text (one per line, for `jq`); `--status` prints the
 //! daemon's status JSON and exits.
+//! The link-health record (once a second, and at once when the daemon's warning rises) is
+//! shown as a `health …` line, with `WARNING:` / `DEGRADED:` and the reasons in front when the
+//! level is raised; `--no-health` turns it off. In `--json` mode the records are printed as
+//! their JSON objects (`"type":"health"`) only with `--health`.
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -15,6 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 
 use contactd_subscriber::client::{self, Message, SubscribeOptions, Subscriber};
+use contactd_subscriber::health::{HealthLevel, HealthRepr, reasons};
 use contactd_subscriber::protocol::{Encoding, NO_DECISION, SampleRepr, flags};
 
 /// Arguments of `contactd watch`.
@@ -46,6 +51,13 @@ pub struct Args {
     /// Exit after this many seconds (0 = run until interrupted).
     #[arg(long, default_value_t = 0.0)]
     pub duration: f64,
+    /// Do not ask for (or show) the link-health records.
+    #[arg(long, conflicts_with = "health")]
+    pub no_health: bool,
+    /// In `--json` mode, also print the link-health records (JSON objects with
+    /// `"type":"health"`, one per line); the human display shows them unless `--no-health`.
+    #[arg(long)]
+    pub health: bool,
 }
 
 /// Running CSR against the truth slot.
@@ -158,6 +170,26 @@ fn line(s: &SampleRepr, phases: &[String], score: &Score) -> String {
     )
 }
 
+/// One line for a link-health record: the warning first when the level is raised.
+fn health_line(h: &HealthRepr) -> String {
+    let lead = match h.level {
+        HealthLevel::Ok => String::new(),
+        HealthLevel::Warning | HealthLevel::Degraded => {
+            let names: Vec<&str> = reasons::names(h.reasons).collect();
+            format!(
+                "{}: {} | ",
+                if h.level == HealthLevel::Warning {
+                    "WARNING"
+                } else {
+                    "DEGRADED"
+                },
+                names.join(", ")
+            )
+        }
+    };
+    format!("{lead}{h}")
+}
+
 /// Runs `contactd watch`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.status {
@@ -175,6 +207,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Encoding::Binary
         }),
         decimation: args.decimate,
+        health: if args.json {
+            args.health
+        } else {
+            !args.no_health
+        },
         ..Default::default()
     };
     let mut sub = Subscriber::connect(args.daemon, opts)
@@ -236,6 +273,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     last_unknown = s.unknown();
                 }
             }
+            Some(Message::Health(h)) => {
+                if args.json {
+                    out.write_all(sub.last_datagram())?;
+                    out.write_all(b"\n")?;
+                } else {
+                    writeln!(out, "{}", health_line(&h))?;
+                }
+            }
             Some(Message::Resubscribed { lease_id }) if !args.json => {
                 writeln!(out, "lease lost; resubscribed (lease {lease_id:#x})")?;
             }
@@ -259,6 +304,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn health_line_leads_with_the_warning() {
+        let mut h = HealthRepr {
+            fri_state: 2,
+            fri_quality: 3,
+            accepted: 100,
+            replied: 100,
+            answer_rate: 1.0,
+            ..Default::default()
+        };
+        h.controller.jitter_s = 0.000_6;
+        let l = health_line(&h);
+        assert!(l.starts_with("health ok"), "{l}");
+        assert!(l.contains("CMD/PERFECT"), "{l}");
+        assert!(l.contains("jitter 0.600 ms"), "{l}");
+        h.level = HealthLevel::Warning;
+        h.reasons = reasons::JITTER_HIGH | reasons::JITTER_RISING;
+        h.trend.jitter_s_per_s = 0.000_1;
+        h.trend.jitter_eta_s = 4.0;
+        let l = health_line(&h);
+        assert!(
+            l.starts_with("WARNING: jitter_high, jitter_rising | health warning"),
+            "{l}"
+        );
+        assert!(l.contains("(limit in 4.0 s)"), "{l}");
+    }
 
     #[test]
     fn line_shows_phase_bar_truth_and_flags() {
