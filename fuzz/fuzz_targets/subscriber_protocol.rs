@@ -20,9 +20,17 @@ use contactd_subscriber::protocol::{
     SubscribeRepr, parse_status_reply,
 };
 use contactd_daemon::publish::subscriptions::TableConfig;
+use contactd_subscriber::health::{HEALTH_LEN, HealthRepr};
 use libfuzzer_sys::fuzz_target;
 
 fn parsers(data: &[u8]) {
+    if let Ok(h) = HealthRepr::parse(data) {
+        let mut buf = [0u8; HEALTH_LEN];
+        h.emit(&mut buf);
+        let again = HealthRepr::parse(&buf).expect("emitted HEALTH parses");
+        assert!(again.same_bits(&h));
+    }
+    let _ = HealthRepr::from_json(data);
     if let Ok(req) = Request::parse(data) {
         let mut buf = vec![0u8; req.padded_len().max(data.len())];
         let n = req
@@ -186,6 +194,7 @@ fn control_plane(mut script: &[u8]) {
                         filter: h[4] >> 7,
                         decimation: u16::from(h[4] >> 1),
                         lease_ms: u32::from(h[5]) * 20,
+                        options: h[5] & 1,
                     }),
                     3 | 4 => RequestBody::Renew { lease_id },
                     5 => RequestBody::Unsubscribe { lease_id },
