@@ -563,6 +563,9 @@ impl Krc {
                         krc_time_s: self.krc_time(),
                         from: self.quality,
                         to: q,
+                        answer_rate: self.stats.answer_rate,
+                        latency_s: self.stats.latency,
+                        jitter_s: self.stats.jitter,
                     });
                 }
                 self.quality = q;

@@ -272,6 +272,12 @@ pub struct QualityChange {
     pub from: QualityLevel,
     /// New level.
     pub to: QualityLevel,
+    /// The window's answer rate that decided it.
+    pub answer_rate: f64,
+    /// The window's mean round-trip time, s.
+    pub latency_s: f64,
+    /// The window's jitter (mean absolute deviation of the round-trip times), s.
+    pub jitter_s: f64,
 }
 
 /// How the KRL program ended.
