@@ -26,6 +26,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LAYERS = {
     "contactd-fri": 0,
     "contactd-gmm": 0,
+    "contactd-hostcheck": 0,
     "contactd-recording": 0,
     "contactd-subscriber": 0,
     "contactd-test-support": 0,
@@ -44,6 +45,8 @@ SUBSCRIBER_DEPS = {"serde", "serde_json"}
 # Thread spawns allowed below the daemon: (crate, file) -> why.
 THREAD_EXCEPTIONS = {
     ("contactd-subscriber", "src/client.rs"): "the client's lease renewer runs in the subscriber's process",
+    ("contactd-hostcheck", "src/measure.rs"): "contactd doctor's measurement threads run in the doctor's own process, never in the daemon's",
+    ("contactd-hostcheck", "src/probe.rs"): "contactd doctor's scratch thread tries SCHED_FIFO so the caller's thread never changes policy",
 }
 
 # Module circles known and owned by another open issue: crate -> the files in the circle.

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod anomaly;
 pub mod demo;
+pub mod doctor;
 pub mod eval;
 pub mod export;
 pub mod fit;
@@ -54,6 +55,8 @@ pub enum Command {
     Plot(plot::Args),
     /// Behaviour priors (GMM/GMR): train and evaluate.
     Prior(prior::Args),
+    /// Check this host for FRI at a rate: kernel, limits, NIC, measured wake-up latency.
+    Doctor(doctor::Args),
 }
 
 /// Runs the chosen subcommand.
@@ -71,5 +74,6 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Anomaly(a) => anomaly::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Prior(a) => prior::run(a),
+        Command::Doctor(a) => doctor::run(a),
     }
 }
