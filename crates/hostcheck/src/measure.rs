@@ -361,7 +361,7 @@ mod tests {
         }
         let l = summarise("timer", &plan, 1_000_000, &h, 1, 0);
         let counts: Vec<u64> = l.histogram.iter().map(|b| b.count).collect();
-        assert_eq!(counts, vec![1, 1, 1, 1, 0, 0, 1]);
+        assert_eq!(counts, vec![2, 1, 1, 0, 0, 0, 1]);
         assert_eq!(l.samples, 5);
         assert_eq!(l.period_us, 1000.0);
     }

@@ -11,6 +11,10 @@ pub fn cpu_list(text: &str) -> Result<Vec<u32>, Error> {
         what: "CPU list",
         text: text.trim().to_string(),
     };
+    // Some kernels print an unset mask (nohz_full without the parameter) as "(null)".
+    if text.trim() == "(null)" {
+        return Ok(Vec::new());
+    }
     let mut out = Vec::new();
     for part in text.trim().split(',').filter(|p| !p.is_empty()) {
         let (lo, hi) = match part.split_once('-') {
