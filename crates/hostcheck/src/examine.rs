@@ -28,7 +28,14 @@ pub fn examine(opts: &Options) -> Result<Report, Error> {
     nic::read_coalesce(&mut facts.nics);
     let probes = probe::run(opts.fifo_priority);
     let mut measurements = Vec::new();
+    let mut activity = None;
     if opts.measure {
+        let stat = || {
+            std::fs::read_to_string("/proc/stat")
+                .ok()
+                .and_then(|t| crate::parse::proc_stat_cpu(&t))
+        };
+        let (before, t0) = (stat(), crate::sys::monotonic_ns());
         let mut policies = vec![Policy::Other];
         if probes.sched_fifo.permitted {
             policies.push(Policy::Fifo(opts.fifo_priority));
@@ -43,11 +50,19 @@ pub fn examine(opts: &Options) -> Result<Report, Error> {
             measurements.push(measure::timer(&plan)?);
             measurements.push(measure::udp(&plan)?);
         }
+        let seconds = crate::sys::monotonic_ns().saturating_sub(t0) as f64 / 1e9;
+        let load = std::fs::read_to_string("/proc/loadavg")
+            .ok()
+            .and_then(|t| crate::parse::loadavg_1m(&t));
+        if let (Some(b), Some(a)) = (before, stat()) {
+            activity = Some(measure::Activity::between(b, a, seconds, load));
+        }
     }
     Ok(verdict::assess(verdict::Inputs {
         facts: &facts,
         probes: &probes,
         measurements: &measurements,
+        activity: activity.as_ref(),
         rate_hz: opts.rate_hz,
         fifo_priority: opts.fifo_priority,
         cpu: opts.cpu,

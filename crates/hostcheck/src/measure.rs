@@ -139,6 +139,41 @@ pub struct Latency {
     pub histogram: Vec<Bucket>,
 }
 
+/// What else the host did while we measured: the measurements include its effect.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Activity {
+    /// Seconds from the first measurement's start to the last one's end.
+    pub seconds: f64,
+    /// Share of all CPUs' time that was busy (user, system, interrupts), %.
+    pub busy_pct: f64,
+    /// Share stolen by the hypervisor (a VM only), %.
+    pub steal_pct: f64,
+    /// `/proc/loadavg`'s 1-minute figure at the end.
+    pub loadavg_1m: Option<f64>,
+}
+
+impl Activity {
+    /// From two `/proc/stat` readings.
+    pub fn between(
+        before: crate::parse::CpuTimes,
+        after: crate::parse::CpuTimes,
+        seconds: f64,
+        loadavg_1m: Option<f64>,
+    ) -> Activity {
+        let d = |a: u64, b: u64| b.saturating_sub(a) as f64;
+        let busy = d(before.busy, after.busy);
+        let idle = d(before.idle, after.idle);
+        let steal = d(before.steal, after.steal);
+        let all = (busy + idle + steal).max(1.0);
+        Activity {
+            seconds,
+            busy_pct: 100.0 * busy / all,
+            steal_pct: 100.0 * steal / all,
+            loadavg_1m,
+        }
+    }
+}
+
 const BANDS_PCT: [f64; 6] = [1.0, 5.0, 10.0, 25.0, 50.0, 100.0];
 
 fn new_histogram() -> Histogram<u64> {

@@ -355,6 +355,39 @@ pub fn ethtool_coalesce(text: &str) -> Option<Coalesce> {
     (c != Coalesce::default()).then_some(c)
 }
 
+/// The all-CPU line of `/proc/stat`, in clock ticks since boot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct CpuTimes {
+    /// user + nice + system + irq + softirq (+ guest, already inside user).
+    pub busy: u64,
+    /// idle + iowait.
+    pub idle: u64,
+    /// Time the hypervisor ran something else while this guest wanted the CPU.
+    pub steal: u64,
+}
+
+/// Parses the `cpu ` line of `/proc/stat` (`cpu user nice system idle iowait irq softirq
+/// steal ...`).
+pub fn proc_stat_cpu(text: &str) -> Option<CpuTimes> {
+    let line = text.lines().find(|l| l.starts_with("cpu "))?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|w| w.parse().ok())
+        .collect::<Option<_>>()?;
+    let at = |i: usize| v.get(i).copied().unwrap_or(0);
+    Some(CpuTimes {
+        busy: at(0) + at(1) + at(2) + at(5) + at(6),
+        idle: at(3) + at(4),
+        steal: at(7),
+    })
+}
+
+/// The 1-minute load average, the first field of `/proc/loadavg`.
+pub fn loadavg_1m(text: &str) -> Option<f64> {
+    text.split_whitespace().next()?.parse().ok()
+}
+
 /// True if `/proc/cpuinfo` lists the `hypervisor` CPU flag (this is a virtual machine).
 pub fn cpuinfo_hypervisor(text: &str) -> bool {
     text.lines()
@@ -385,6 +418,21 @@ mod tests {
     fn init_arguments_are_ignored() {
         let c = cmdline("quiet -- isolcpus=1").unwrap();
         assert_eq!(c.isolcpus, None);
+    }
+
+    #[test]
+    fn proc_stat_times() {
+        let t = proc_stat_cpu("cpu  10 20 30 40 50 6 7 8 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n").unwrap();
+        assert_eq!(
+            t,
+            CpuTimes {
+                busy: 73,
+                idle: 90,
+                steal: 8
+            }
+        );
+        assert_eq!(proc_stat_cpu("cpu0 1 2\n"), None);
+        assert_eq!(loadavg_1m("6.76 7.03 5.07 8/188 3236\n"), Some(6.76));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::facts::HostFacts;
-use crate::measure::Latency;
+use crate::measure::{Activity, Latency};
 use crate::probe::Probes;
 
 /// p99.9 wake-up latency up to this share of the period is `ok`: the wake-up is the part of a
@@ -106,6 +106,8 @@ pub struct Inputs<'a> {
     pub probes: &'a Probes,
     /// What was measured (empty with `--no-measure`).
     pub measurements: &'a [Latency],
+    /// What else the host did meanwhile.
+    pub activity: Option<&'a Activity>,
     /// The FRI rate.
     pub rate_hz: f64,
     /// The SCHED_FIFO priority the probe asked for.
@@ -137,6 +139,8 @@ pub struct Report {
     pub probes: Probes,
     /// The measurements behind them.
     pub measurements: Vec<Latency>,
+    /// The host's load while measuring (`/proc/stat`, `/proc/loadavg`).
+    pub activity: Option<Activity>,
 }
 
 /// Judges everything.
@@ -177,6 +181,7 @@ pub fn assess(i: Inputs<'_>) -> Report {
         facts: i.facts.clone(),
         probes: i.probes.clone(),
         measurements: i.measurements.to_vec(),
+        activity: i.activity.cloned(),
     }
 }
 
@@ -251,11 +256,20 @@ fn preemption(i: &Inputs<'_>) -> Check {
 }
 
 fn virtualisation(i: &Inputs<'_>) -> Check {
+    let during = i.activity.map_or(String::new(), |a| {
+        format!(
+            "; while measuring: {:.1} % of CPU time stolen by the hypervisor, {:.0} % busy, \
+             load average {}",
+            a.steal_pct,
+            a.busy_pct,
+            a.loadavg_1m.map_or("n/a".into(), |l| format!("{l:.2}"))
+        )
+    });
     if i.facts.virtual_machine {
         check(
             "virtualisation",
             Status::Warn,
-            "a virtual machine (the `hypervisor` CPU flag)".into(),
+            format!("a virtual machine (the `hypervisor` CPU flag){during}"),
             "the hypervisor can stop this vCPU for milliseconds whenever the host is busy, and \
              nothing inside the guest can prevent it; the measurements below include that",
             Some(
@@ -268,7 +282,7 @@ fn virtualisation(i: &Inputs<'_>) -> Check {
         check(
             "virtualisation",
             Status::Ok,
-            "bare metal (no `hypervisor` CPU flag)".into(),
+            format!("bare metal (no `hypervisor` CPU flag){during}"),
             "no hypervisor can take the CPU away",
             None,
         )

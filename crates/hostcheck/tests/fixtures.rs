@@ -36,6 +36,7 @@ fn assess(f: &HostFacts, probes: &Probes, m: &[Latency], rate: f64, cpu: Option<
         facts: f,
         probes,
         measurements: m,
+        activity: None,
         rate_hz: rate,
         fifo_priority: 80,
         cpu,

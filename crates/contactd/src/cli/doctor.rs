@@ -132,6 +132,16 @@ pub fn human(r: &Report) -> String {
             s.push_str(&line);
         }
     }
+    if let Some(a) = &r.activity {
+        s.push_str(&format!(
+            "while measuring ({:.0} s): CPUs {:.0} % busy with other work, {:.1} % stolen by a \
+             hypervisor, load average {}\n",
+            a.seconds,
+            a.busy_pct,
+            a.steal_pct,
+            a.loadavg_1m.map_or("n/a".into(), |l| format!("{l:.2}"))
+        ));
+    }
     let count = |st: Status| {
         r.checks
             .iter()
