@@ -557,3 +557,15 @@ fn reports_replace_the_old_file_by_rename_not_in_place() {
         .collect();
     assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
 }
+
+#[test]
+fn doctor_rate_and_duration_out_of_range_are_named() {
+    fails_with(
+        &["doctor", "--rate", "0", "--no-measure"],
+        &["--rate 0", "1..=100000 Hz"],
+    );
+    fails_with(
+        &["doctor", "--duration", "1e9"],
+        &["--duration 1000000000", "0.01..=600 s"],
+    );
+}
