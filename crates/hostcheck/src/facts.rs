@@ -286,3 +286,46 @@ impl Root {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(
+        version: &str,
+        cmdline: &str,
+        realtime: Option<&str>,
+        debug: Option<&str>,
+    ) -> (String, String) {
+        let p = preemption(
+            &parse::kernel_build(version),
+            None,
+            &parse::cmdline(cmdline).unwrap(),
+            realtime,
+            debug,
+        );
+        (p.model, p.source)
+    }
+
+    #[test]
+    fn the_most_direct_evidence_wins() {
+        let dynamic = "Linux version 6.8.0 (b@h) (gcc) #1 SMP PREEMPT_DYNAMIC Fri";
+        assert_eq!(model(dynamic, "quiet", Some("1\n"), None).0, "rt");
+        let (m, src) = model(
+            dynamic,
+            "preempt=voluntary",
+            None,
+            Some("none voluntary (full) lazy"),
+        );
+        assert_eq!((m.as_str(), src.contains("debug")), ("full", true));
+        assert_eq!(model(dynamic, "preempt=full", None, None).0, "full");
+        assert_eq!(model(dynamic, "quiet", None, None).0, "unknown");
+        let classic = "Linux version 5.15.0 (b@h) (gcc) #1 SMP PREEMPT Tue";
+        assert_eq!(model(classic, "quiet", None, None).0, "full");
+        // preempt= means nothing to a kernel without PREEMPT_DYNAMIC.
+        let plain = "Linux version 5.10.0 (b@h) (gcc) #1 SMP Debian";
+        assert_eq!(model(plain, "preempt=full", None, None).0, "unknown");
+        let rt = "Linux version 6.12.43+deb13-rt-amd64 (d@l) (gcc) #1 SMP PREEMPT_RT Debian";
+        assert_eq!(model(rt, "", None, None).0, "rt");
+    }
+}
