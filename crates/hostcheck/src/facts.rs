@@ -1,6 +1,7 @@
 //! The host's facts, read from a root directory: `/` on a live host, a recorded tree
 //! (`tests/fixtures/<host>/proc/...`, `.../sys/...`) in the tests. This is the only module that
-//! reads these files; the parsing is in [`crate::parse`].
+//! reads the files the checks judge (the examination itself reads `/proc/stat` and
+//! `/proc/loadavg` around the measurements); the parsing is in [`crate::parse`].
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
