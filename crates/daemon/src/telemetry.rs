@@ -737,7 +737,7 @@ impl Telemetry {
             target: "contactd::status",
             "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign, {} other source | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
-             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded",
+             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded | link {}",
             f.datagrams,
             f.replied,
             f.answer_rate,
@@ -759,6 +759,7 @@ impl Telemetry {
             s.classifier.unknown_contact,
             s.publish.subscribers,
             s.recorder.recorded,
+            s.health.map_or_else(|| "-".to_owned(), |h| h.to_string()),
         );
     }
 }
