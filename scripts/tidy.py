@@ -25,6 +25,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Layer of every workspace crate, bottom up. A normal dependency must point to a lower number.
 LAYERS = {
     "contactd-fri": 0,
+    "contactd-realtime": 0,
     "contactd-gmm": 0,
     "contactd-recording": 0,
     "contactd-subscriber": 0,

@@ -64,8 +64,8 @@ fn bad_values_name_the_key_the_value_and_the_range() {
             &["fri.recv_buffer_bytes", "10", "1024..=1048576"],
         ),
         (
-            "[rt]\nsched_fifo_priority = 0\n",
-            &["rt.sched_fifo_priority", "0", "1..=99"],
+            "[rt]\nsched_fifo_priority = 100\n",
+            &["rt.sched_fifo_priority", "100", "0..=99"],
         ),
         (
             "[rt]\nring_capacity = 8\n",

@@ -406,10 +406,11 @@ fn spawn_fri(
         max_wait: cfg.fri.recv_timeout,
         clock: SystemClock,
     });
-    let rt_cfg = cfg.rt.clone();
+    // Limits and capabilities are read here (it allocates); the FRI thread only makes the calls.
+    let rt_plan = rtsetup::plan(&cfg.rt);
     let name = "contactd-fri-rt";
     let h = spawn_named(name, move || -> Ended {
-        counters.set_rt_applied(rtsetup::apply(&rt_cfg));
+        counters.set_rt_applied(rtsetup::apply(&rt_plan));
         rt_loop.run();
         Ok(())
     })
@@ -427,6 +428,21 @@ impl DaemonHandle {
     /// The publisher's control address.
     pub fn publish_addr(&self) -> SocketAddr {
         self.publish_addr
+    }
+
+    /// What the FRI thread's real-time setup asked for and got, waiting up to `timeout` for
+    /// the thread to have applied it (`None` if it has not by then).
+    pub fn rt_applied(&self, timeout: Duration) -> Option<rtsetup::RtApplied> {
+        let until = clock::mono_ns().saturating_add(timeout.as_nanos() as u64);
+        loop {
+            if let Some(a) = self.telemetry.fri.rt_applied() {
+                return Some(a);
+            }
+            if clock::mono_ns() >= until {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     /// Live counters.

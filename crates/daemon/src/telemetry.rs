@@ -18,7 +18,7 @@
 use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering::Relaxed};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use contactd_fri::session::SessionCounters;
 use contactd_fri::wire::{FriQuality, FriState};
@@ -81,11 +81,8 @@ pub struct FriCounters {
     pub connected: AtomicBool,
     /// The session's own counters, copied after every step ([`FriCounters::copy_session`]).
     pub session: SessionCopy,
-    rt_memory_locked: AtomicBool,
-    /// SCHED_FIFO priority in force (0 = none).
-    rt_fifo_priority: AtomicU8,
-    /// Pinned core + 1 (0 = not pinned).
-    rt_cpu: AtomicU64,
+    /// What the RT setup asked for and got: set once by the FRI thread before its loop.
+    rt: OnceLock<RtApplied>,
 }
 
 /// A socket address in atomics, written by the FRI thread only when it changes (no lock, no
@@ -174,24 +171,14 @@ impl FriCounters {
         c.lost.store(s.lost, Relaxed);
     }
 
-    /// Stores what the RT setup achieved (FRI thread, before its loop).
+    /// Stores what the RT setup achieved (FRI thread, once, before its loop).
     pub fn set_rt_applied(&self, a: RtApplied) {
-        self.rt_memory_locked.store(a.memory_locked, Relaxed);
-        self.rt_fifo_priority
-            .store(a.fifo_priority.unwrap_or(0), Relaxed);
-        self.rt_cpu
-            .store(a.cpu.map_or(0, |c| c as u64 + 1), Relaxed);
+        let _ = self.rt.set(a);
     }
 
-    /// What the RT setup achieved.
-    pub fn rt_applied(&self) -> RtApplied {
-        let prio = self.rt_fifo_priority.load(Relaxed);
-        let cpu = self.rt_cpu.load(Relaxed);
-        RtApplied {
-            memory_locked: self.rt_memory_locked.load(Relaxed),
-            fifo_priority: (prio > 0).then_some(prio),
-            cpu: (cpu > 0).then(|| (cpu - 1) as usize),
-        }
+    /// What the RT setup achieved; `None` until the FRI thread has applied it.
+    pub fn rt_applied(&self) -> Option<RtApplied> {
+        self.rt.get().copied()
     }
 }
 
@@ -346,8 +333,12 @@ pub struct Snapshot {
     pub latency_ns: LatencySnapshot,
     /// The publisher's figures as the telemetry thread last copied them.
     pub publish: PublishSnapshot,
-    /// What the real-time setup of the FRI thread achieved.
+    /// What the real-time setup of the FRI thread asked for and achieved (default until the
+    /// FRI thread has applied it).
     pub rt: RtApplied,
+    /// One line per refused real-time request: what, why, and the exact fix.
+    #[serde(default)]
+    pub rt_advice: Vec<String>,
     /// Daemon threads that ended before shutdown (0 in a healthy daemon).
     #[serde(default)]
     pub threads_failed: u64,
@@ -620,7 +611,8 @@ impl Telemetry {
                 subscribers: publish.as_ref().map_or(0, |p| p.subscribers),
                 stats: publish,
             },
-            rt: f.rt_applied(),
+            rt: f.rt_applied().unwrap_or_default(),
+            rt_advice: f.rt_applied().map(|a| a.advice()).unwrap_or_default(),
             threads_failed: g(&p.threads_failed),
             publisher: None,
         }
@@ -657,7 +649,7 @@ impl Telemetry {
             target: "contactd::status",
             "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign, {} other source | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
-             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded",
+             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded | rt {}",
             f.datagrams,
             f.replied,
             f.answer_rate,
@@ -679,6 +671,12 @@ impl Telemetry {
             s.classifier.unknown_contact,
             s.publish.subscribers,
             s.recorder.recorded,
+            match (s.rt.fifo_priority, s.rt.memory_locked) {
+                (Some(p), true) => format!("fifo {p}, locked"),
+                (Some(p), false) => format!("fifo {p}, not locked"),
+                (None, _) if s.rt.fifo_refused.is_some() => "REFUSED (see start-up)".to_owned(),
+                (None, _) => "off".to_owned(),
+            },
         );
     }
 }

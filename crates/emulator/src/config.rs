@@ -636,6 +636,9 @@ pub struct EmulatorConfig {
     pub schedule: Schedule,
     /// Spin this long before each deadline instead of sleeping (µs, 0..=5000).
     pub spin_us: u32,
+    /// SCHED_FIFO priority (1..=99) of the sender and receiver threads; `None` = SCHED_OTHER.
+    /// Real-time, the emulator measures a remote without being the noise itself under load.
+    pub sched_fifo_priority: Option<u8>,
     /// Active controller at start.
     pub control: ControlStrategy,
     /// `$FRI_TO_INT[n]` carrying the ground-truth phase label (KRL numbering, 1..=16).
@@ -673,6 +676,7 @@ impl Default for EmulatorConfig {
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
             schedule: Schedule::Absolute,
             spin_us: 200,
+            sched_fifo_priority: None,
             control: ControlStrategy::CartImp,
             truth_phase_slot: 8,
             run_time_slot: 8,
@@ -727,6 +731,15 @@ impl EmulatorConfig {
         }
         if !(self.speed.is_finite() && self.speed > 0.0 && self.speed <= 100.0) {
             return Err(ConfigError::range("speed", self.speed, "0 < speed <= 100"));
+        }
+        if let Some(p) = self.sched_fifo_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(ConfigError::range(
+                "sched_fifo_priority",
+                f64::from(p),
+                "1..=99",
+            ));
         }
         if self.spin_us > 5000 {
             return Err(ConfigError::range(

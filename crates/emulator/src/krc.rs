@@ -461,6 +461,8 @@ impl Krc {
             violations: self.violations,
             faults: Default::default(),
             foreign_answered: 0,
+            sched_fifo_requested: None,
+            sched_fifo_refused: None,
             transitions: self.transitions.clone(),
             script: ScriptReport {
                 steps: self.cfg.script.len(),

@@ -332,6 +332,12 @@ pub struct Report {
     pub faults: FaultCounts,
     /// Replies received on the foreign socket (a remote that answered a foreign datagram).
     pub foreign_answered: u64,
+    /// SCHED_FIFO priority asked for the sender and receiver threads (`sched_fifo_priority`).
+    #[serde(default)]
+    pub sched_fifo_requested: Option<u8>,
+    /// Why it was refused (the threads then ran SCHED_OTHER); the fix is `Refusal::fix`.
+    #[serde(default)]
+    pub sched_fifo_refused: Option<contactd_realtime::Refusal>,
     /// State changes in order (at most 10 000 kept).
     pub transitions: Vec<Transition>,
     /// The KRL program.

@@ -232,6 +232,8 @@ impl Emulator {
                 op: "set_read_timeout",
                 source,
             })?;
+        let fifo = self.krc.config().sched_fifo_priority;
+        let privileges = contactd_realtime::Privileges::probe();
         let (mut producer, mut consumer) = rtrb::RingBuffer::<RxItem>::new(RX_RING);
         let rx_stop = Arc::new(AtomicBool::new(false));
         let rx_dropped = Arc::new(AtomicU64::new(0));
@@ -241,6 +243,11 @@ impl Emulator {
             std::thread::Builder::new()
                 .name("fri-emu-rx".to_owned())
                 .spawn(move || {
+                    // Same priority as the sender, so reply stamps are not the noise either;
+                    // a refusal is reported once, by the sender.
+                    if let Some(p) = fifo {
+                        let _ = contactd_realtime::set_fifo_current(p, &privileges);
+                    }
                     let mut buf = [0u8; 2048];
                     while !rx_stop.load(Ordering::Acquire) {
                         // Timeouts (WouldBlock/TimedOut) just let us check `stop`; other
@@ -266,6 +273,8 @@ impl Emulator {
                 })?
         };
 
+        let fifo_refused =
+            fifo.and_then(|p| contactd_realtime::set_fifo_current(p, &privileges).err());
         let naive = self.krc.config().schedule == Schedule::NaiveSleep;
         let spin = if naive {
             Duration::ZERO
@@ -385,12 +394,18 @@ impl Emulator {
         // The last measurement is judged now, after the final wait: without this it was never
         // judged while its reply counted (74 answered of 99 judged instead of 74 of 100).
         self.krc.finish();
+        // `run_blocking` runs on the caller's thread: give it back as it was.
+        if fifo.is_some() && fifo_refused.is_none() {
+            let _ = contactd_realtime::set_other_current();
+        }
 
         let mut report = self.krc.report();
         report.send_jitter_us = Percentiles::from_ns(&jitter);
         report.send_interval_us = Percentiles::from_ns(&intervals);
         report.faults = *self.faults.counts();
         report.foreign_answered = foreign_answered;
+        report.sched_fifo_requested = fifo;
+        report.sched_fifo_refused = fifo_refused;
         report.send_errors = send_errors;
         report.rx_dropped = rx_dropped.load(Ordering::Relaxed);
         if let (Some(a), Some(b)) = (first_send, last_send)

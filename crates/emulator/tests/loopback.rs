@@ -75,6 +75,42 @@ fn loopback_1khz_reaches_cmd_and_both_sides_agree() {
     assert!(stats.in_cmd > 0);
 }
 
+/// `sched_fifo_priority` is applied where the process may (and the report says so), refused
+/// with the predicted cause where it may not, and the caller's thread is SCHED_OTHER again
+/// after `run_blocking`.
+#[test]
+fn sender_runs_sched_fifo_where_permitted_and_reports_it() {
+    let remote = spawn_min_remote(local(), RemoteConfig::default()).unwrap();
+    // No spinning and a slow rate: a real-time thread here must not take CPU from the 1 kHz
+    // test running beside it in this process.
+    let cfg = EmulatorConfig {
+        period_ms: 10,
+        spin_us: 0,
+        quality: tolerant(),
+        sched_fifo_priority: Some(10),
+        ..EmulatorConfig::default()
+    };
+    let emu = Emulator::new(cfg, run(30, 100.0)).unwrap();
+    let report = emu
+        .run_blocking(remote.local_addr(), Duration::from_secs(10))
+        .unwrap();
+    remote.stop().unwrap();
+    assert_eq!(report.sched_fifo_requested, Some(10));
+    match contactd_realtime::Privileges::probe().fifo_obstacle(10) {
+        Some(r) => assert_eq!(report.sched_fifo_refused, Some(r)),
+        None => assert!(
+            matches!(
+                report.sched_fifo_refused,
+                None | Some(contactd_realtime::Refusal::KernelRefused { .. })
+            ),
+            "{:?}",
+            report.sched_fifo_refused
+        ),
+    }
+    assert_eq!(contactd_realtime::current_policy().0, libc::SCHED_OTHER);
+    assert!(report.sent > 0);
+}
+
 #[test]
 fn loopback_faults_are_counted_the_same_by_the_remote() {
     // The remote accepts only 127.0.0.1; foreign copies come from 127.0.0.2 (Linux loopback).

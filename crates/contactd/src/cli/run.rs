@@ -38,6 +38,30 @@ pub struct Args {
     pub record: Option<PathBuf>,
 }
 
+/// Says at start-up what real-time setup the FRI thread got and, for each refusal, the exact
+/// fix; with `rt.require`, a refusal stops the daemon.
+fn report_rt(handle: &contactd_daemon::DaemonHandle, require: bool) -> anyhow::Result<()> {
+    let Some(rt) = handle.rt_applied(Duration::from_secs(2)) else {
+        tracing::warn!("real-time: the FRI thread has not reported its setup after 2 s");
+        return Ok(());
+    };
+    if rt.complete() {
+        tracing::info!("real-time: {}", rt.summary());
+        return Ok(());
+    }
+    tracing::warn!("real-time: {}", rt.summary());
+    for line in rt.advice() {
+        tracing::warn!("{line}");
+    }
+    if require {
+        anyhow::bail!(
+            "rt.require = true and the real-time setup was refused: {}",
+            rt.advice().join(" ")
+        );
+    }
+    Ok(())
+}
+
 /// Loads the config, applies the flags, runs until a signal, prints the summary.
 pub fn run(args: Args) -> anyhow::Result<()> {
     super::terminal::init_tracing();
@@ -55,7 +79,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&shutdown))
             .with_context(|| format!("installing the handler for signal {sig}"))?;
     }
+    let require_rt = cfg.rt().require;
     let mut handle = Daemon::start(cfg)?;
+    if let Err(e) = report_rt(&handle, require_rt) {
+        handle.shutdown();
+        return Err(e);
+    }
     tracing::info!(
         fri = %handle.fri_addr(),
         publish = %handle.publish_addr(),

@@ -107,6 +107,9 @@ pub struct RawRt {
     /// `rt.mlockall`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mlockall: Option<bool>,
+    /// `rt.require`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub require: Option<bool>,
     /// `rt.ring_capacity`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ring_capacity: Option<i64>,
@@ -204,12 +207,15 @@ pub struct FriConfig {
 /// `[rt]`: real-time thread setup.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RtConfig {
-    /// SCHED_FIFO priority 1..=99 for the FRI thread; `None` = leave SCHED_OTHER.
+    /// SCHED_FIFO priority 1..=99 for the FRI thread (default 80); `None` = SCHED_OTHER
+    /// (`rt.sched_fifo_priority = 0`, the opt-out).
     pub sched_fifo_priority: Option<u8>,
     /// CPU core to pin the FRI thread to; `None` = no pinning.
     pub cpu: Option<usize>,
-    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` before the loop.
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` before the loop (default true).
     pub mlockall: bool,
+    /// Refuse to run when any real-time request is refused (default false: warn and run).
+    pub require: bool,
     /// Capacity of each ring in samples (64..=1048576, default 8192).
     pub ring_capacity: usize,
 }
@@ -348,9 +354,10 @@ impl Default for FriConfig {
 impl Default for RtConfig {
     fn default() -> Self {
         RtConfig {
-            sched_fifo_priority: None,
+            sched_fifo_priority: Some(DEFAULT_FIFO_PRIORITY as u8),
             cpu: None,
-            mlockall: false,
+            mlockall: true,
+            require: false,
             ring_capacity: DEFAULT_RING_CAPACITY as usize,
         }
     }
@@ -386,6 +393,9 @@ const DEFAULT_DSCP: i64 = 46;
 const DEFAULT_PRIORITY: i64 = 6;
 const DEFAULT_RECV_BUFFER: i64 = 16_384;
 const DEFAULT_RING_CAPACITY: i64 = 8192;
+/// SCHED_FIFO priority of the FRI thread: above the kernel's threaded IRQ handlers (50), so a
+/// softirq storm cannot delay a reply, and below the watchdog/migration threads (99).
+const DEFAULT_FIFO_PRIORITY: i64 = 80;
 const DEFAULT_FLUSH_MS: i64 = 250;
 const DEFAULT_STATUS_S: f64 = 10.0;
 
@@ -462,9 +472,10 @@ impl Config {
                 recv_buffer_bytes: Some(f.recv_buffer_bytes as i64),
             },
             rt: RawRt {
-                sched_fifo_priority: self.rt.sched_fifo_priority.map(i64::from),
+                sched_fifo_priority: Some(self.rt.sched_fifo_priority.map_or(0, i64::from)),
                 cpu: self.rt.cpu.map(|c| c as i64),
                 mlockall: Some(self.rt.mlockall),
+                require: Some(self.rt.require),
                 ring_capacity: Some(self.rt.ring_capacity as i64),
             },
             classifier: RawClassifier {
@@ -615,9 +626,16 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
     }
 
     let r = raw.rt;
-    let sched_fifo_priority = match r.sched_fifo_priority {
-        None => None,
-        Some(p) => Some(int_in("rt.sched_fifo_priority", Some(p), 0, 1, 99)? as u8),
+    // 0 is the opt-out (SCHED_OTHER); absent means the default priority.
+    let sched_fifo_priority = match int_in(
+        "rt.sched_fifo_priority",
+        r.sched_fifo_priority,
+        DEFAULT_FIFO_PRIORITY,
+        0,
+        99,
+    )? {
+        0 => None,
+        p => Some(p as u8),
     };
     let cpu = match r.cpu {
         None => None,
@@ -761,7 +779,8 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         rt: RtConfig {
             sched_fifo_priority,
             cpu,
-            mlockall: r.mlockall.unwrap_or(false),
+            mlockall: r.mlockall.unwrap_or(true),
+            require: r.require.unwrap_or(false),
             ring_capacity: ring_capacity as usize,
         },
         classifier: ClassifierConfig {
@@ -833,6 +852,21 @@ mod tests {
         assert!(msg.contains("1..=100"), "{msg}");
         let e = Config::from_toml_str("[rt]\nsched_fifo_priority = 120\n", "t").unwrap_err();
         assert!(e.to_string().contains("rt.sched_fifo_priority"));
+    }
+
+    /// Real-time is asked for unless the config opts out, and the opt-out survives the round
+    /// trip through the effective config attached to recordings.
+    #[test]
+    fn realtime_is_the_default_and_zero_opts_out() {
+        let d = Config::from_toml_str("", "t").unwrap();
+        assert_eq!(d.rt().sched_fifo_priority, Some(80));
+        assert!(d.rt().mlockall && !d.rt().require);
+        let off = Config::from_toml_str("[rt]\nsched_fifo_priority = 0\nmlockall = false\n", "t")
+            .unwrap();
+        assert_eq!(off.rt().sched_fifo_priority, None);
+        assert!(!off.rt().mlockall);
+        let again = Config::from_toml_str(&off.to_toml(), "t").unwrap();
+        assert_eq!(again.rt(), off.rt());
     }
 
     #[test]

@@ -74,6 +74,11 @@ struct Args {
     /// Start a minimal contactd-fri remote on 127.0.0.1 in this process and target it.
     #[arg(long)]
     self_test_remote: bool,
+    /// Run the sender and receiver threads SCHED_FIFO at this priority (1..=99), so the
+    /// emulator is not the noise when it measures a remote under load. A refusal is reported
+    /// with its fix and the run goes on SCHED_OTHER.
+    #[arg(long, value_name = "PRIO")]
+    sched_fifo: Option<u8>,
     /// Only print the report (no progress line).
     #[arg(long)]
     quiet: bool,
@@ -110,6 +115,9 @@ fn load_config(args: &Args) -> Result<EmulatorConfig> {
             "naive_sleep" | "naive" => Schedule::NaiveSleep,
             other => bail!("--schedule {other:?}: valid values are absolute, naive_sleep"),
         };
+    }
+    if let Some(p) = args.sched_fifo {
+        cfg.sched_fifo_priority = Some(p);
     }
     cfg.validate().context("configuration")?;
     Ok(cfg)
@@ -185,6 +193,12 @@ fn main() -> Result<()> {
         None => None,
     };
     println!("{}", report.summary());
+    if let (Some(p), Some(r)) = (report.sched_fifo_requested, &report.sched_fifo_refused) {
+        eprintln!(
+            "fri-emulator: --sched-fifo {p} refused: {r}. Fix: {}",
+            r.fix()
+        );
+    }
     if let Some(s) = &remote_stats {
         println!(
             "self-test remote: received {} accepted {} replies {} gaps {} missing {} duplicates {} reordered {} rejected {}",
