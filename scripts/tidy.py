@@ -27,7 +27,7 @@ LAYERS = {
     "contactd-fri": 0,
     "contactd-realtime": 0,
     "contactd-gmm": 0,
-    "contactd-hostcheck": 0,
+    "contactd-hostcheck": 1,
     "contactd-recording": 0,
     "contactd-subscriber": 0,
     "contactd-test-support": 0,

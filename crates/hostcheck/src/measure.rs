@@ -39,7 +39,7 @@ impl Policy {
     fn apply(self) -> Result<(), Error> {
         let rc = match self {
             Policy::Other => 0,
-            Policy::Fifo(p) => sys::set_sched_self(libc::SCHED_FIFO, i32::from(p)),
+            Policy::Fifo(p) => contactd_realtime::try_fifo_current(p),
         };
         if rc == 0 {
             Ok(())
@@ -78,14 +78,10 @@ impl Plan {
     }
 
     fn prepare_thread(&self, pin: bool) -> Result<(), Error> {
-        if let (true, Some(cpu)) = (pin, self.cpu) {
-            let rc = sys::pin_self(cpu);
-            if rc != 0 {
-                return Err(Error::Measure(format!(
-                    "pinning to CPU {cpu}: {}",
-                    std::io::Error::from_raw_os_error(rc)
-                )));
-            }
+        if let (true, Some(cpu)) = (pin, self.cpu)
+            && let Err(r) = contactd_realtime::pin_current(cpu as usize)
+        {
+            return Err(Error::Measure(format!("pinning to CPU {cpu}: {r}")));
         }
         self.policy.apply()
     }

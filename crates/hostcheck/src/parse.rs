@@ -275,12 +275,7 @@ pub const CAP_IPC_LOCK: u32 = 14;
 pub const CAP_SYS_NICE: u32 = 23;
 
 /// The effective capability mask (`CapEff:` in `/proc/<pid>/status`, hexadecimal).
-pub fn cap_eff(status: &str) -> Option<u64> {
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("CapEff:"))
-        .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
-}
+pub use contactd_realtime::parse_cap_eff as cap_eff;
 
 /// `/proc/sys/kernel/sched_rt_runtime_us`: microseconds per `sched_rt_period_us` that real-time
 /// tasks may use; -1 is no throttling.

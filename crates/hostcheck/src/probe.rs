@@ -35,7 +35,7 @@ pub fn run(priority: u8) -> Probes {
 fn fifo(priority: u8) -> Probe {
     let attempt = std::thread::Builder::new()
         .name("doctor-fifo-probe".into())
-        .spawn(move || sys::set_sched_self(libc::SCHED_FIFO, i32::from(priority)))
+        .spawn(move || contactd_realtime::try_fifo_current(priority))
         .map_err(|e| e.to_string())
         .and_then(|h| {
             h.join()

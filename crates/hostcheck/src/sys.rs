@@ -37,36 +37,6 @@ pub(crate) fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
-/// Sets the calling thread's policy; returns 0 or the error number.
-pub(crate) fn set_sched_self(policy: libc::c_int, priority: libc::c_int) -> libc::c_int {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: `pthread_self()` is always the calling thread's valid handle; `param` is an
-    // initialised sched_param that outlives the call.
-    unsafe { libc::pthread_setschedparam(libc::pthread_self(), policy, &param) }
-}
-
-/// Pins the calling thread to one CPU; returns 0 or the error number.
-pub(crate) fn pin_self(cpu: u32) -> libc::c_int {
-    if cpu as usize >= libc::CPU_SETSIZE as usize {
-        return libc::EINVAL;
-    }
-    // SAFETY: an all-zero cpu_set_t is the valid empty set.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    // SAFETY: `cpu` is below CPU_SETSIZE (checked above), so CPU_SET stays inside `set`.
-    unsafe { libc::CPU_SET(cpu as usize, &mut set) };
-    // SAFETY: `set` is a valid cpu_set_t of the size passed; pid 0 is the calling thread.
-    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
-    if rc == 0 {
-        0
-    } else {
-        std::io::Error::last_os_error()
-            .raw_os_error()
-            .unwrap_or(libc::EINVAL)
-    }
-}
-
 /// Locks and unlocks `buf` in RAM; returns 0 or the error number of `mlock`.
 pub(crate) fn mlock_roundtrip(buf: &[u8]) -> libc::c_int {
     // SAFETY: `buf` is a live slice; mlock only changes the paging of the pages under it.

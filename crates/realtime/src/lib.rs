@@ -179,11 +179,17 @@ pub fn set_fifo_current(priority: u8, p: &Privileges) -> Result<(), Refusal> {
     if let Some(r) = p.fifo_obstacle(priority) {
         return Err(r);
     }
-    match ffi::set_sched_self(libc::SCHED_FIFO, i32::from(priority)) {
+    match try_fifo_current(priority) {
         0 => Ok(()),
         libc::EPERM => Err(Refusal::KernelRefused { errno: libc::EPERM }),
         errno => Err(Refusal::Failed { errno }),
     }
+}
+
+/// Asks the kernel for SCHED_FIFO at `priority` on the calling thread without judging the
+/// limits first (for probes that want the kernel's own answer); 0 or the error number.
+pub fn try_fifo_current(priority: u8) -> i32 {
+    ffi::set_sched_self(libc::SCHED_FIFO, i32::from(priority))
 }
 
 /// Puts the calling thread back to SCHED_OTHER (for probes that must not leave it real-time).
