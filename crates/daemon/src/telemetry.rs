@@ -18,7 +18,7 @@
 use std::collections::BTreeMap;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, AtomicU64, Ordering::Relaxed};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use contactd_fri::session::SessionCounters;
 use contactd_fri::wire::{FriQuality, FriState, MsrRepr};
@@ -84,11 +84,8 @@ pub struct FriCounters {
     pub session: SessionCopy,
     /// The newest measurement's `intf.stat`, period and timestamp ([`FriCounters::store_stat`]).
     pub stat: StatCopy,
-    rt_memory_locked: AtomicBool,
-    /// SCHED_FIFO priority in force (0 = none).
-    rt_fifo_priority: AtomicU8,
-    /// Pinned core + 1 (0 = not pinned).
-    rt_cpu: AtomicU64,
+    /// What the RT setup asked for and got: set once by the FRI thread before its loop.
+    rt: OnceLock<RtApplied>,
 }
 
 /// A socket address in atomics, written by the FRI thread only when it changes (no lock, no
@@ -229,24 +226,14 @@ impl FriCounters {
         s.timestamp.store(msr.timestamp.to_bits(), Relaxed);
     }
 
-    /// Stores what the RT setup achieved (FRI thread, before its loop).
+    /// Stores what the RT setup achieved (FRI thread, once, before its loop).
     pub fn set_rt_applied(&self, a: RtApplied) {
-        self.rt_memory_locked.store(a.memory_locked, Relaxed);
-        self.rt_fifo_priority
-            .store(a.fifo_priority.unwrap_or(0), Relaxed);
-        self.rt_cpu
-            .store(a.cpu.map_or(0, |c| c as u64 + 1), Relaxed);
+        let _ = self.rt.set(a);
     }
 
-    /// What the RT setup achieved.
-    pub fn rt_applied(&self) -> RtApplied {
-        let prio = self.rt_fifo_priority.load(Relaxed);
-        let cpu = self.rt_cpu.load(Relaxed);
-        RtApplied {
-            memory_locked: self.rt_memory_locked.load(Relaxed),
-            fifo_priority: (prio > 0).then_some(prio),
-            cpu: (cpu > 0).then(|| (cpu - 1) as usize),
-        }
+    /// What the RT setup achieved; `None` until the FRI thread has applied it.
+    pub fn rt_applied(&self) -> Option<RtApplied> {
+        self.rt.get().copied()
     }
 }
 
@@ -408,8 +395,12 @@ pub struct Snapshot {
     pub latency_ns: LatencySnapshot,
     /// The publisher's figures as the telemetry thread last copied them.
     pub publish: PublishSnapshot,
-    /// What the real-time setup of the FRI thread achieved.
+    /// What the real-time setup of the FRI thread asked for and achieved (default until the
+    /// FRI thread has applied it).
     pub rt: RtApplied,
+    /// One line per refused real-time request: what, why, and the exact fix.
+    #[serde(default)]
+    pub rt_advice: Vec<String>,
     /// Daemon threads that ended before shutdown (0 in a healthy daemon).
     #[serde(default)]
     pub threads_failed: u64,
@@ -699,7 +690,8 @@ impl Telemetry {
                 subscribers: publish.as_ref().map_or(0, |p| p.subscribers),
                 stats: publish,
             },
-            rt: f.rt_applied(),
+            rt: f.rt_applied().unwrap_or_default(),
+            rt_advice: f.rt_applied().map(|a| a.advice()).unwrap_or_default(),
             threads_failed: g(&p.threads_failed),
             health: self.health(),
             publisher: None,
@@ -737,7 +729,7 @@ impl Telemetry {
             target: "contactd::status",
             "fri: {} received, {} answered ({:.4}), {} rejected, {} foreign, {} other source | seq: {} gaps ({} missing), \
              {} dup, {} reordered, {} restarts, {} lost, {} fallbacks | reply p50 {:.1} µs p99.9 {:.1} µs | \
-             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded | link {}",
+             drops fri/pub/rec {}/{}/{} | {} unknown contact | {} subscribers | {} recorded | rt {} | link {}",
             f.datagrams,
             f.replied,
             f.answer_rate,
@@ -759,6 +751,12 @@ impl Telemetry {
             s.classifier.unknown_contact,
             s.publish.subscribers,
             s.recorder.recorded,
+            match (s.rt.fifo_priority, s.rt.memory_locked) {
+                (Some(p), true) => format!("fifo {p}, locked"),
+                (Some(p), false) => format!("fifo {p}, not locked"),
+                (None, _) if s.rt.fifo_refused.is_some() => "REFUSED (see start-up)".to_owned(),
+                (None, _) => "off".to_owned(),
+            },
             s.health.map_or_else(|| "-".to_owned(), |h| h.to_string()),
         );
     }
