@@ -96,6 +96,18 @@ pub fn loopback_raw(model: Option<&Path>, record: Option<&Path>) -> RawConfig {
     raw
 }
 
+/// For tests that compare a whole session sample for sample: this VM's host takes a vCPU
+/// away for up to ~100 ms at times (measured by [`StallMeter`] and `contactd doctor`), longer
+/// than the shipped 16 KiB receive buffer (about 7 measurements) and the 3-period watchdog
+/// cover at 500 Hz. Then the kernel drops measurements and the watchdog declares a live
+/// controller lost: correct behaviour, tested in `controller_loss.rs` and `krc_judgement.rs`,
+/// but it changes the classifier's input. A 1 MiB buffer and a 15-period watchdog let such a
+/// test see every measurement, late, instead.
+pub fn ride_out_host_stalls(raw: &mut RawConfig) {
+    raw.fri.recv_buffer_bytes = Some(1 << 20);
+    raw.fri.watchdog_cycles = Some(15);
+}
+
 /// Validates a test configuration (panics with the error: a test bug).
 pub fn valid(raw: RawConfig) -> Config {
     Config::from_raw(raw).unwrap_or_else(|e| panic!("test config: {e}"))
@@ -119,6 +131,8 @@ pub struct Session {
     pub report: Report,
     /// The daemon's summary.
     pub summary: Summary,
+    /// What a [`StallMeter`] saw while the emulator ran.
+    pub stalls: Stalls,
 }
 
 /// Starts a subscriber on `handle`'s publisher.
@@ -154,6 +168,7 @@ pub fn collect_until(
 /// shuts the daemon down. Panics (test failure) on any setup error.
 pub fn run_session(cfg: Config, emu: EmulatorConfig, run: Run) -> Session {
     let handle = Daemon::start(cfg).expect("starting the daemon");
+    let meter = StallMeter::start();
     let mut sub = subscribe(&handle);
     let emulator = Emulator::new(emu, run).expect("emulator config");
     let budget = Duration::from_secs(120);
@@ -162,12 +177,14 @@ pub fn run_session(cfg: Config, emu: EmulatorConfig, run: Run) -> Session {
         .expect("spawning the emulator");
     let samples = collect_until(&mut sub, Duration::from_millis(300), || em.is_finished());
     let report = em.join().expect("emulator run");
+    let stalls = meter.finish();
     let _ = sub.close();
     let summary = handle.shutdown();
     Session {
         samples,
         report,
         summary,
+        stalls,
     }
 }
 

@@ -46,14 +46,21 @@ fn live_decisions_equal_offline_classification_and_the_recording_reads_back() {
     let run = first_samples(&bundled_run("shore30", 5), N);
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("session.mcap");
-    let cfg = loopback_config(Some(model_path), Some(&rec));
-    let s = run_session(cfg, mon_replay(5.0), run.clone());
+    let mut raw = loopback_raw(Some(model_path), Some(&rec));
+    ride_out_host_stalls(&mut raw);
+    let s = run_session(valid(raw), mon_replay(5.0), run.clone());
 
     // The controller's view: every measurement answered, every reply well-formed and mirrored
     // (timing is judged in krc_judgement.rs).
     let r = &s.report;
     assert!(r.sent as usize >= N, "{}", r.summary());
-    assert_eq!(r.answered, r.sent, "{}", r.summary());
+    assert_eq!(
+        r.answered,
+        r.sent,
+        "{}\nhost stalls: {:?}",
+        r.summary(),
+        s.stalls
+    );
     let v = &r.violations;
     assert_eq!(v.total() - v.late_reply, 0, "{v:?}");
     assert!(r.run.reached_end);
@@ -155,7 +162,9 @@ fn without_a_model_it_still_answers_publishes_and_records() {
     let run = first_samples(&bundled_run("shore6", 5), 500);
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("nomodel.mcap");
-    let s = run_session(loopback_config(None, Some(&rec)), mon_replay(10.0), run);
+    let mut raw = loopback_raw(None, Some(&rec));
+    ride_out_host_stalls(&mut raw);
+    let s = run_session(valid(raw), mon_replay(10.0), run);
     let r = &s.report;
     assert_eq!(r.answered, r.sent, "{}", r.summary());
     assert_eq!(r.violations.total() - r.violations.late_reply, 0);

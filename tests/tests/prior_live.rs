@@ -121,6 +121,7 @@ fn deviation_rises_under_a_wrench_offset_in_both_encodings_and_is_recorded() {
     let mut raw = loopback_raw(Some(&root.join("config/models/shore30.json")), Some(&rec));
     raw.prior.model = Some(root.join("config/models/prior.json"));
     raw.prior.material = Some("shore30".into());
+    ride_out_host_stalls(&mut raw);
     let handle = Daemon::start(valid(raw)).expect("starting the daemon");
     let publish = handle.publish_addr();
     let connect = |encoding| {
