@@ -57,6 +57,8 @@ pub struct ClassifyLoop {
     pub to_publish: Option<rtrb::Producer<ClassifiedSample>>,
     /// To the recorder (if any).
     pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
+    /// Decisions to the flight recorder (with a model and `blackbox.enabled`).
+    pub to_blackbox: Option<crate::blackbox::DecisionTap>,
     /// Wakes the publisher after pushing (it otherwise drains on its own tick).
     pub publish_notify: Option<crate::publish::PublishNotifier>,
     /// The classifier, when a model is loaded.
@@ -83,6 +85,7 @@ impl ClassifyLoop {
             rx,
             to_publish,
             to_record,
+            to_blackbox: None,
             publish_notify: None,
             classifier,
             prior: None,
@@ -190,6 +193,11 @@ impl ClassifyLoop {
                 if self.record_overflow {
                     p.record_ring_drops.fetch_add(1, Relaxed);
                 }
+            }
+            if let Some(tx) = self.to_blackbox.as_mut()
+                && c.flags & flags::CONTROLLER_LOST == 0
+            {
+                tx.push(crate::blackbox::DecisionRecord::of(&c));
             }
             n += 1;
         }

@@ -49,6 +49,50 @@ pub fn realtime_ns() -> u64 {
     read(libc::CLOCK_REALTIME)
 }
 
+/// The calling thread's context switches so far, (voluntary, involuntary), from
+/// `getrusage(RUSAGE_THREAD)`: one system call, no allocation, no lock, so the FRI thread may
+/// read it. (0, 0) if the call fails.
+pub fn thread_ctx_switches() -> (u64, u64) {
+    let mut ru = rusage_zero();
+    if libc_getrusage_thread(&mut ru) != 0 {
+        return (0, 0);
+    }
+    (ru.ru_nvcsw.max(0) as u64, ru.ru_nivcsw.max(0) as u64)
+}
+
+fn rusage_zero() -> libc::rusage {
+    let tv = libc::timeval {
+        tv_sec: 0,
+        tv_usec: 0,
+    };
+    libc::rusage {
+        ru_utime: tv,
+        ru_stime: tv,
+        ru_maxrss: 0,
+        ru_ixrss: 0,
+        ru_idrss: 0,
+        ru_isrss: 0,
+        ru_minflt: 0,
+        ru_majflt: 0,
+        ru_nswap: 0,
+        ru_inblock: 0,
+        ru_oublock: 0,
+        ru_msgsnd: 0,
+        ru_msgrcv: 0,
+        ru_nsignals: 0,
+        ru_nvcsw: 0,
+        ru_nivcsw: 0,
+    }
+}
+
+// Same reason as `libc_clock_gettime`: a plain FFI call the workspace lint calls unsafe.
+#[allow(unsafe_code)]
+fn libc_getrusage_thread(ru: &mut libc::rusage) -> libc::c_int {
+    // SAFETY: `ru` is a valid, exclusive, properly aligned `rusage` for the duration of the
+    // call; RUSAGE_THREAD is supported by Linux since 2.6.26.
+    unsafe { libc::getrusage(libc::RUSAGE_THREAD, ru) }
+}
+
 /// `mono_ns()` as a `Duration`, the time base `contactd_fri::session` expects.
 pub fn mono() -> Duration {
     Duration::from_nanos(mono_ns())

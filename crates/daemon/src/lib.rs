@@ -35,6 +35,7 @@
 //!   threads are essential ([`DaemonHandle::is_failed`]); a failed recorder, publisher or
 //!   telemetry thread never stops FRI answers.
 
+pub mod blackbox;
 pub mod classify;
 pub mod clock;
 pub mod config;
@@ -51,7 +52,7 @@ pub mod threads;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -93,6 +94,8 @@ pub struct Summary {
     pub record_error: Option<String>,
     /// Every thread that failed (panicked or ended before shutdown); empty in a clean run.
     pub failures: Vec<String>,
+    /// Flight-recorder dumps written this session, in order.
+    pub blackbox_dumps: Vec<PathBuf>,
 }
 
 /// A running daemon.
@@ -105,6 +108,8 @@ pub struct DaemonHandle {
     stop_telemetry: Arc<AtomicBool>,
     threads: Threads,
     record_outcome: Option<mpsc::Receiver<RecordOutcome>>,
+    blackbox_outcome: Option<mpsc::Receiver<blackbox::BlackboxOutcome>>,
+    dump_requests: Arc<AtomicU64>,
     publisher: Option<PublisherHandle>,
     publisher_reported: bool,
     phases: Vec<String>,
@@ -194,11 +199,33 @@ impl Daemon {
             Some((rx, tx)) => (Some(rx), Some(tx)),
             None => (None, None),
         };
+        let dump_requests = Arc::new(AtomicU64::new(0));
+        let bb = &cfg.blackbox;
+        let (cycle_tap, decision_tap, blackbox_outcome) = if bb.enabled {
+            let (ctx, crx) = rtrb::RingBuffer::new(bb.ring_capacity);
+            let (dtx, drx) = match model {
+                Some(_) => {
+                    let (t, r) = rtrb::RingBuffer::new(bb.ring_capacity);
+                    (Some(blackbox::DecisionTap::new(t)), Some(r))
+                }
+                None => (None, None),
+            };
+            let l = blackbox::BlackboxLoop::new(
+                crx,
+                drx,
+                bb.clone(),
+                phases.clone(),
+                Arc::clone(&telemetry),
+                Arc::clone(&dump_requests),
+            );
+            let rx = spawn_blackbox(&mut threads, l)?;
+            (Some(blackbox::CycleTap::new(ctx)), dtx, Some(rx))
+        } else {
+            (None, None, None)
+        };
         let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
         let publish_addr = publisher.local_addr();
-        let classify = spawn_classifier(
-            &mut threads,
-            classify::ClassifyLoop::new(
+        let mut classify_loop = classify::ClassifyLoop::new(
                 rings.fri.1,
                 Some(rings.publish.0),
                 rec_tx,
@@ -206,7 +233,11 @@ impl Daemon {
                     .as_ref()
                     .map(|m: &LoadedModel| OnlineClassifier::new(&m.model)),
                 Arc::clone(&telemetry),
-            ),
+            );
+        classify_loop.to_blackbox = decision_tap;
+        let classify = spawn_classifier(
+            &mut threads,
+            classify_loop,
             prior,
             publisher.notifier(),
         )?;
@@ -225,6 +256,7 @@ impl Daemon {
             &cfg,
             socket,
             rings.fri.0,
+            cycle_tap,
             rings.latency.0,
             &telemetry,
             classify,
@@ -239,6 +271,8 @@ impl Daemon {
             stop_telemetry,
             threads,
             record_outcome,
+            blackbox_outcome,
+            dump_requests,
             publisher: Some(publisher),
             publisher_reported: false,
             phases,
@@ -270,6 +304,22 @@ fn spawn_recorder(
     let name = "contactd-record";
     let h = spawn_named(name, move || -> Ended {
         // The receiver is gone only if the handle was dropped: nobody is left to tell.
+        let _ = tx.send(l.run());
+        Ok(())
+    })
+    .map_err(spawn_err(name))?;
+    threads.watch(name, false, h);
+    Ok(outcome)
+}
+
+/// The flight recorder thread (`crate::blackbox`); its outcome comes back over the channel.
+fn spawn_blackbox(
+    threads: &mut Threads,
+    l: blackbox::BlackboxLoop,
+) -> Result<mpsc::Receiver<blackbox::BlackboxOutcome>, DaemonError> {
+    let (tx, outcome) = mpsc::sync_channel(1);
+    let name = "contactd-blackbox";
+    let h = spawn_named(name, move || -> Ended {
         let _ = tx.send(l.run());
         Ok(())
     })
@@ -383,6 +433,7 @@ fn spawn_fri(
     cfg: &Config,
     socket: FriSocket,
     tx: rtrb::Producer<WrenchSample>,
+    blackbox: Option<blackbox::CycleTap>,
     latency: LatencyExchange,
     telemetry: &Telemetry,
     classify: std::thread::Thread,
@@ -398,6 +449,7 @@ fn spawn_fri(
             ..SessionConfig::default()
         }),
         tx,
+        blackbox,
         counters: Arc::clone(&counters),
         latency,
         wake: Some(classify),
@@ -445,6 +497,19 @@ impl DaemonHandle {
         Arc::clone(&self.shutdown)
     }
 
+    /// Asks the flight recorder for a dump (trigger `request`), as SIGUSR1 does for
+    /// `contactd run`. Never blocks; does nothing with `blackbox.enabled = false`.
+    pub fn request_dump(&self) {
+        self.dump_requests.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// The counter [`DaemonHandle::request_dump`] increments, for a signal handler
+    /// (`signal_hook` cannot increment, so `contactd run` polls a flag and calls
+    /// [`DaemonHandle::request_dump`]).
+    pub fn dump_requests(&self) -> Arc<AtomicU64> {
+        Arc::clone(&self.dump_requests)
+    }
+
     /// Notices threads that ended on their own since the last call: each is logged, counted
     /// (`threads_failed`) and returned once. Call it periodically (`contactd run` does).
     pub fn poll_failures(&mut self) -> Vec<&'static str> {
@@ -486,6 +551,14 @@ impl DaemonHandle {
         // The FRI producer is gone: the classifier drains and ends, which ends the recorder.
         failures.extend(self.threads.join("contactd-classify"));
         let record_failure = self.threads.join("contactd-record");
+        // The FRI and classifier producers are gone: the flight recorder writes what it holds.
+        failures.extend(self.threads.join("contactd-blackbox"));
+        let blackbox_dumps = self
+            .blackbox_outcome
+            .take()
+            .and_then(|rx| rx.try_recv().ok())
+            .map(|o| o.dumps)
+            .unwrap_or_default();
         let outcome = self.record_outcome.take().and_then(|rx| rx.try_recv().ok());
         failures.extend(record_failure.clone());
         let publish = self.publisher.take().map(|p| {
@@ -511,6 +584,7 @@ impl DaemonHandle {
             recorded,
             record_error,
             failures,
+            blackbox_dumps,
         }
     }
 }

@@ -18,6 +18,11 @@
 //!   after `watchdog_cycles` silent periods; a restarted controller is simply a new session
 //!   state (`CONTROLLER_RESTARTED`), the daemon keeps running. A CMD→MON fallback flags the
 //!   sample (`FALLBACK_TO_MON`) and counts.
+//! - With the flight recorder on, every datagram (rejected, other source, duplicate and
+//!   reordered ones included) and every lost marker also becomes one `Copy`
+//!   [`CycleRecord`] pushed after the reply into its own ring ([`CycleTap`]: a full ring drops
+//!   and counts in the next record, never blocks), with the thread's context switches read by
+//!   one `getrusage(RUSAGE_THREAD)` call.
 //! - The thread sleeps in the kernel (blocking receive with a timeout), never spins.
 //! - What it counts that the session does not (datagrams, rejections, replies, ring drops) it
 //!   counts in [`FriCounters`]; the sequence counters are the session's own
@@ -35,6 +40,7 @@ use contactd_fri::session::{Accepted, Event, Session};
 use contactd_fri::socket::FriSocket;
 use contactd_fri::wire::{CMD_LEN, FriQuality, FriState, MsrRepr, RejectReason};
 
+use crate::blackbox::{CycleRecord, CycleTap, Outcome};
 use crate::clock::Clock;
 use crate::sample::{WrenchSample, flags};
 use crate::telemetry::{FriCounters, LatencyExchange, REJECT_SLOTS};
@@ -73,6 +79,8 @@ pub struct RtParts<C: Clock> {
     pub session: Session,
     /// Samples to the classifier thread.
     pub tx: rtrb::Producer<WrenchSample>,
+    /// One record per datagram to the flight recorder (`None` = `blackbox.enabled = false`).
+    pub blackbox: Option<CycleTap>,
     /// The counters this thread writes (and nothing else of the telemetry).
     pub counters: Arc<FriCounters>,
     /// The reply-latency histogram hand-over.
@@ -95,6 +103,7 @@ pub struct RtLoop<C: Clock> {
     socket: FriSocket,
     session: Session,
     tx: rtrb::Producer<WrenchSample>,
+    blackbox: Option<CycleTap>,
     counters: Arc<FriCounters>,
     latency: LatencyExchange,
     wake: Option<std::thread::Thread>,
@@ -121,6 +130,7 @@ impl<C: Clock> RtLoop<C> {
             socket: p.socket,
             session: p.session,
             tx: p.tx,
+            blackbox: p.blackbox,
             counters: p.counters,
             latency: p.latency,
             wake: p.wake,
@@ -219,6 +229,11 @@ impl<C: Clock> RtLoop<C> {
             c.other_source
                 .store(self.session.counters().other_source, Relaxed);
             c.last_other_source.store(from);
+            self.tap(CycleRecord::unparsed(
+                Outcome::OtherSource,
+                recv_mono_ns,
+                recv_realtime_ns,
+            ));
             return;
         }
         let msr = match MsrRepr::parse(&self.rx_buf[..len.min(RECV_BUF)]) {
@@ -226,6 +241,10 @@ impl<C: Clock> RtLoop<C> {
             Err(e) => {
                 c.rejected.fetch_add(1, Relaxed);
                 c.rejected_by_reason[reject_index(e.kind())].fetch_add(1, Relaxed);
+                let mut r =
+                    CycleRecord::unparsed(Outcome::Rejected, recv_mono_ns, recv_realtime_ns);
+                r.reject = Some(e.kind());
+                self.tap(r);
                 return;
             }
         };
@@ -253,6 +272,30 @@ impl<C: Clock> RtLoop<C> {
             self.shown_peer = Some(from);
         }
         let mut fl = self.drain_events();
+        if self.blackbox.is_some() {
+            self.tap(CycleRecord {
+                outcome: Outcome::of(outcome),
+                reject: None,
+                fri_seq: msr.send_seq,
+                fri_timestamp: msr.timestamp,
+                recv_mono_ns,
+                recv_realtime_ns,
+                reply_mono_ns,
+                state: msr.state.to_wire() as u8,
+                quality: msr.quality.to_wire() as u8,
+                period_s: msr.desired_msr_sample_time,
+                stat: msr.stat,
+                missing: outcome.missing(),
+                flags: fl | if matches!(outcome, Accepted::Restart { .. }) {
+                    flags::CONTROLLER_RESTARTED
+                } else {
+                    0
+                },
+                nvcsw: 0,
+                nivcsw: 0,
+                dropped_before: 0,
+            });
+        }
         if !outcome.is_fresh() {
             return;
         }
@@ -283,6 +326,13 @@ impl<C: Clock> RtLoop<C> {
         self.push(sample);
     }
 
+    /// One record to the flight recorder, after the reply (a full ring drops it, never blocks).
+    fn tap(&mut self, r: CycleRecord) {
+        if let Some(t) = self.blackbox.as_mut() {
+            t.push(r);
+        }
+    }
+
     fn push(&mut self, sample: WrenchSample) {
         self.overflowed = self.tx.push(sample).is_err();
         if self.overflowed {
@@ -310,6 +360,10 @@ impl<C: Clock> RtLoop<C> {
             missing_before: 0,
             flags: 0,
         });
+        let mut rec = CycleRecord::unparsed(Outcome::Lost, now_mono, now_rt);
+        rec.fri_seq = base.fri_seq;
+        rec.flags = flags::CONTROLLER_LOST;
+        self.tap(rec);
         let marker = WrenchSample {
             recv_realtime_ns: now_rt,
             recv_mono_ns: now_mono,
@@ -388,6 +442,7 @@ mod tests {
             socket,
             session: Session::new(SessionConfig::default()),
             tx,
+            blackbox: None,
             counters: Arc::clone(&counters),
             latency,
             wake: None,

@@ -230,6 +230,50 @@ pub struct PipelineCounters {
     pub threads_failed: AtomicU64,
 }
 
+/// Counters of the flight recorder (`crate::blackbox`), written by its thread only.
+#[derive(Debug, Default)]
+pub struct BlackboxCounters {
+    /// Trigger events seen (every enabled kind, merged ones and rate-limited ones included).
+    pub triggers: AtomicU64,
+    /// Dump files written (finished and renamed).
+    pub dumps_written: AtomicU64,
+    /// Bytes of the dump files written.
+    pub bytes_written: AtomicU64,
+    /// Triggers that would have started a dump within `blackbox.min_interval_s` of the previous one.
+    pub rate_limited: AtomicU64,
+    /// Dumps not written because the directory held `blackbox.max_dumps` / `max_bytes` already.
+    pub disk_cap: AtomicU64,
+    /// Dumps lost to a write error (unwritable directory, full disk).
+    pub write_errors: AtomicU64,
+    /// Per-cycle records lost because the FRI → flight recorder ring was full.
+    pub ring_drops: AtomicU64,
+    /// Classifier decisions lost because the classifier → flight recorder ring was full.
+    pub decision_ring_drops: AtomicU64,
+}
+
+/// `blackbox` in [`Snapshot`]: the flight recorder's counters.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BlackboxSnapshot {
+    /// `blackbox.enabled` in effect.
+    pub enabled: bool,
+    /// Trigger events seen.
+    pub triggers: u64,
+    /// Dump files written.
+    pub dumps_written: u64,
+    /// Bytes of the dump files written.
+    pub bytes_written: u64,
+    /// Triggers refused by the rate limit (`blackbox.min_interval_s`).
+    pub rate_limited: u64,
+    /// Dumps refused by the cap (`blackbox.max_dumps`, `blackbox.max_bytes`).
+    pub disk_cap: u64,
+    /// Dumps lost to a write error.
+    pub write_errors: u64,
+    /// Per-cycle records lost (FRI → flight recorder ring full).
+    pub ring_drops: u64,
+    /// Decisions lost (classifier → flight recorder ring full).
+    pub decision_ring_drops: u64,
+}
+
 /// Latency percentiles in ns (every latency the daemon reports uses this one type).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Percentiles {
@@ -311,10 +355,14 @@ pub struct Telemetry {
     pub fri: Arc<FriCounters>,
     /// Classifier/recorder counters.
     pub pipe: PipelineCounters,
+    /// The flight recorder's counters (written by its thread only).
+    pub blackbox: BlackboxCounters,
     reply_latency: Mutex<Histogram<u64>>,
     publish: Mutex<Option<PublishStats>>,
     reject_names: [&'static str; REJECT_SLOTS],
     started_mono_ns: u64,
+    /// Set when the flight recorder thread runs.
+    pub blackbox_enabled: AtomicBool,
     model_loaded: bool,
     prior_loaded: bool,
 }
@@ -348,6 +396,9 @@ pub struct Snapshot {
     pub publish: PublishSnapshot,
     /// What the real-time setup of the FRI thread achieved.
     pub rt: RtApplied,
+    /// The flight recorder.
+    #[serde(default)]
+    pub blackbox: BlackboxSnapshot,
     /// Daemon threads that ended before shutdown (0 in a healthy daemon).
     #[serde(default)]
     pub threads_failed: u64,
@@ -505,10 +556,12 @@ impl Telemetry {
         Telemetry {
             fri: Arc::new(FriCounters::new()),
             pipe: PipelineCounters::default(),
+            blackbox: BlackboxCounters::default(),
             reply_latency: Mutex::new(new_histogram()),
             publish: Mutex::new(None),
             reject_names,
             started_mono_ns: crate::clock::mono_ns(),
+            blackbox_enabled: AtomicBool::new(false),
             model_loaded,
             prior_loaded,
         }
@@ -621,6 +674,20 @@ impl Telemetry {
                 stats: publish,
             },
             rt: f.rt_applied(),
+            blackbox: {
+                let b = &self.blackbox;
+                BlackboxSnapshot {
+                    enabled: self.blackbox_enabled.load(Relaxed),
+                    triggers: g(&b.triggers),
+                    dumps_written: g(&b.dumps_written),
+                    bytes_written: g(&b.bytes_written),
+                    rate_limited: g(&b.rate_limited),
+                    disk_cap: g(&b.disk_cap),
+                    write_errors: g(&b.write_errors),
+                    ring_drops: g(&b.ring_drops),
+                    decision_ring_drops: g(&b.decision_ring_drops),
+                }
+            },
             threads_failed: g(&p.threads_failed),
             publisher: None,
         }

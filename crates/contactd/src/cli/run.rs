@@ -55,13 +55,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&shutdown))
             .with_context(|| format!("installing the handler for signal {sig}"))?;
     }
+    // SIGUSR1: a flight-recorder dump (the handler only sets the flag; the loop below asks).
+    let dump = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&dump))
+        .context("installing the handler for SIGUSR1")?;
     let mut handle = Daemon::start(cfg)?;
     tracing::info!(
         fri = %handle.fri_addr(),
         publish = %handle.publish_addr(),
-        "contactd running; SIGINT or SIGTERM to stop"
+        "contactd running; SIGINT or SIGTERM to stop, SIGUSR1 for a flight-recorder dump"
     );
     while !shutdown.load(Ordering::Relaxed) && !handle.is_failed() {
+        if dump.swap(false, Ordering::Relaxed) {
+            handle.request_dump();
+        }
         // A failed recorder, publisher or telemetry thread is logged and counted here; the
         // daemon keeps answering the controller and the exit status reports it at the end.
         handle.poll_failures();
@@ -146,6 +153,17 @@ pub fn render_summary(summary: &Summary) -> String {
     }
     if let Some(e) = &summary.record_error {
         out.push_str(&format!("recorder error: {e}\n"));
+    }
+    let b = &s.blackbox;
+    if b.enabled {
+        out.push_str(&format!(
+            "flight recorder: {} triggers, {} dumps written; lost: {} rate-limited, {} disk cap, {} write errors, {} records dropped\n",
+            b.triggers, b.dumps_written, b.rate_limited, b.disk_cap, b.write_errors,
+            b.ring_drops + b.decision_ring_drops
+        ));
+        for p in &summary.blackbox_dumps {
+            out.push_str(&format!("flight recorder dump: {}\n", p.display()));
+        }
     }
     for f in &summary.failures {
         out.push_str(&format!("failed: {f}\n"));

@@ -11,6 +11,7 @@
 //! one place ([`Config::from_raw`]), however the values arrived. [`Config::to_toml`] writes the
 //! effective configuration with every key explicit (what a recording attaches).
 
+pub mod blackbox;
 mod error;
 pub mod publish;
 
@@ -22,6 +23,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+pub use blackbox::{BlackboxConfig, RawBlackbox, TriggerKind};
 pub use error::ConfigError;
 use error::invalid;
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
@@ -56,6 +58,9 @@ pub struct RawConfig {
     /// `[telemetry]`.
     #[serde(default)]
     pub telemetry: RawTelemetry,
+    /// `[blackbox]`.
+    #[serde(default)]
+    pub blackbox: RawBlackbox,
 }
 
 /// `[fri]` as written.
@@ -295,6 +300,7 @@ pub struct Config {
     pub(crate) publish: PublishConfig,
     pub(crate) record: RecordConfig,
     pub(crate) telemetry: TelemetryConfig,
+    pub(crate) blackbox: BlackboxConfig,
 }
 
 impl Config {
@@ -321,6 +327,10 @@ impl Config {
     /// `[record]`.
     pub fn record(&self) -> &RecordConfig {
         &self.record
+    }
+    /// `[blackbox]`.
+    pub fn blackbox(&self) -> &BlackboxConfig {
+        &self.blackbox
     }
     /// `[telemetry]`.
     pub fn telemetry(&self) -> &TelemetryConfig {
@@ -492,6 +502,7 @@ impl Config {
                         .map_or(0.0, |d| d.as_secs_f64()),
                 ),
             },
+            blackbox: self.blackbox.to_raw(),
         }
     }
 
@@ -744,6 +755,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
     }
 
     let publish = raw.publish.validate()?;
+    let blackbox = raw.blackbox.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -785,6 +797,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         telemetry: TelemetryConfig {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
+        blackbox,
     })
 }
 
