@@ -94,10 +94,8 @@ pub fn loopback_raw(model: Option<&Path>, record: Option<&Path>) -> RawConfig {
     raw.record.path = record.map(Path::to_path_buf);
     raw.telemetry.status_interval_s = Some(0.0);
     // The flight recorder stays on (as in production) but never writes into the source tree.
-    raw.blackbox.dir = Some(std::env::temp_dir().join(format!(
-        "contactd-tests-blackbox-{}",
-        std::process::id()
-    )));
+    raw.blackbox.dir =
+        Some(std::env::temp_dir().join(format!("contactd-tests-blackbox-{}", std::process::id())));
     raw
 }
 

@@ -603,7 +603,12 @@ impl BlackboxLoop {
                 self.trigger(TriggerKind::Rejected, t, 0, format!("rejected: {why}"));
             }
             Outcome::OtherSource => {
-                self.trigger(TriggerKind::OtherSource, t, 0, "datagram from another source".into());
+                self.trigger(
+                    TriggerKind::OtherSource,
+                    t,
+                    0,
+                    "datagram from another source".into(),
+                );
             }
             Outcome::Lost => {
                 self.trigger(
@@ -723,9 +728,10 @@ impl BlackboxLoop {
 
     /// Writes the pending dump if its `post` seconds are over (or `force`).
     pub fn poll_dump(&mut self, now_mono_ns: u64, force: bool) {
-        let due = self.pending.as_ref().is_some_and(|p| {
-            force || now_mono_ns > p.at_mono_ns + self.cfg.post.as_nanos() as u64
-        });
+        let due = self
+            .pending
+            .as_ref()
+            .is_some_and(|p| force || now_mono_ns > p.at_mono_ns + self.cfg.post.as_nanos() as u64);
         if !due {
             return;
         }
@@ -798,7 +804,9 @@ impl BlackboxLoop {
             path = dir.join(format!("blackbox-{stamp}-{}-{k}.mcap", first.kind.as_str()));
             k += 1;
         }
-        let from = p.at_mono_ns.saturating_sub(self.cfg.history.as_nanos() as u64);
+        let from = p
+            .at_mono_ns
+            .saturating_sub(self.cfg.history.as_nanos() as u64);
         let to = p.at_mono_ns + self.cfg.post.as_nanos() as u64;
         let in_window = |t: u64| t >= from && t <= to;
         let r = self.write_file(&path, p, from, to, &in_window);
@@ -849,7 +857,10 @@ impl BlackboxLoop {
         put("contactd_version", env!("CARGO_PKG_VERSION").to_owned());
         put("trigger", first.kind.as_str().to_owned());
         put("trigger_mono_ns", first.mono_ns.to_string());
-        put("trigger_realtime_ns", self.to_log_ns(first.mono_ns).to_string());
+        put(
+            "trigger_realtime_ns",
+            self.to_log_ns(first.mono_ns).to_string(),
+        );
         put("triggers", kinds.join(","));
         put("triggers_not_listed", p.not_listed.to_string());
         put("window_from_mono_ns", from.to_string());
@@ -862,7 +873,11 @@ impl BlackboxLoop {
         put("decisions", decisions.len().to_string());
         put(
             "cycles_dropped",
-            cycles.iter().map(|r| u64::from(r.dropped_before)).sum::<u64>().to_string(),
+            cycles
+                .iter()
+                .map(|r| u64::from(r.dropped_before))
+                .sum::<u64>()
+                .to_string(),
         );
         put("phase_names", self.phases.join(","));
         w.metadata(METADATA, &meta)?;
@@ -911,7 +926,13 @@ impl BlackboxLoop {
             } else {
                 self.to_log_ns(r.recv_mono_ns)
             };
-            w.write_json(TOPIC_CYCLE, "contactd.BlackboxCycle", CYCLE_SCHEMA, log, &buf)?;
+            w.write_json(
+                TOPIC_CYCLE,
+                "contactd.BlackboxCycle",
+                CYCLE_SCHEMA,
+                log,
+                &buf,
+            )?;
         }
         for d in &decisions[di..] {
             self.write_decision(&mut w, d, &mut buf)?;
@@ -1055,7 +1076,8 @@ mod tests {
     fn one_incident(r: &mut Rig, bad: impl FnOnce(&mut CycleRecord)) -> Vec<PathBuf> {
         let q = FriQuality::Perfect;
         for s in 0..1000u16 {
-            r.tx.push(fresh(s, u64::from(s) * T, q, FriState::Cmd)).unwrap();
+            r.tx.push(fresh(s, u64::from(s) * T, q, FriState::Cmd))
+                .unwrap();
             r.dtx
                 .push(DecisionRecord {
                     seq: u64::from(s) + 1,
@@ -1074,7 +1096,8 @@ mod tests {
         r.tx.push(rec).unwrap();
         r.l.drain();
         for s in 1001..1300u16 {
-            r.tx.push(fresh(s, u64::from(s) * T, q, FriState::Cmd)).unwrap();
+            r.tx.push(fresh(s, u64::from(s) * T, q, FriState::Cmd))
+                .unwrap();
         }
         r.l.drain();
         r.l.poll_dump(1300 * T, false);
@@ -1098,7 +1121,8 @@ mod tests {
                 r.reject = Some(RejectReason::TooShort);
             }),
             ("other_source", |r| {
-                *r = CycleRecord::unparsed(Outcome::OtherSource, r.recv_mono_ns, r.recv_realtime_ns);
+                *r =
+                    CycleRecord::unparsed(Outcome::OtherSource, r.recv_mono_ns, r.recv_realtime_ns);
             }),
             ("lost", |r| {
                 *r = CycleRecord::unparsed(Outcome::Lost, r.recv_mono_ns, r.recv_realtime_ns);
@@ -1108,7 +1132,9 @@ mod tests {
                 r.flags = flags::FALLBACK_TO_MON;
                 r.state = state_code(FriState::Mon);
             }),
-            ("late_reply", |r| r.reply_mono_ns = r.recv_mono_ns + 2_000_000),
+            ("late_reply", |r| {
+                r.reply_mono_ns = r.recv_mono_ns + 2_000_000
+            }),
             ("late_cycle", |r| {
                 r.recv_mono_ns += 50 * T;
                 r.reply_mono_ns += 50 * T;
@@ -1120,7 +1146,10 @@ mod tests {
             assert_eq!(dumps.len(), 1, "{name}");
             let p = &dumps[0];
             assert!(
-                p.file_name().unwrap().to_string_lossy().ends_with(&format!("-{name}.mcap")),
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .ends_with(&format!("-{name}.mcap")),
                 "{}",
                 p.display()
             );
@@ -1141,7 +1170,10 @@ mod tests {
             assert_eq!(d.decisions[0].phase, "b");
             assert_eq!(d.decisions[0].margin, Some(2.5));
             let at = d.cycles.iter().find(|c| c.mono_ns == d.triggers[0].mono_ns);
-            assert!(at.is_some(), "{name}: the trigger's own record is in the dump");
+            assert!(
+                at.is_some(),
+                "{name}: the trigger's own record is in the dump"
+            );
             assert_eq!(r.t.blackbox.dumps_written.load(Relaxed), 1);
         }
     }
@@ -1150,8 +1182,13 @@ mod tests {
     fn unknown_and_request_fire_and_triggers_merge() {
         let mut r = rig(|_| {});
         for s in 0..100u16 {
-            r.tx.push(fresh(s, u64::from(s) * T, FriQuality::Perfect, FriState::Mon))
-                .unwrap();
+            r.tx.push(fresh(
+                s,
+                u64::from(s) * T,
+                FriQuality::Perfect,
+                FriState::Mon,
+            ))
+            .unwrap();
         }
         r.dtx
             .push(DecisionRecord {

@@ -226,21 +226,16 @@ impl Daemon {
         let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
         let publish_addr = publisher.local_addr();
         let mut classify_loop = classify::ClassifyLoop::new(
-                rings.fri.1,
-                Some(rings.publish.0),
-                rec_tx,
-                model
-                    .as_ref()
-                    .map(|m: &LoadedModel| OnlineClassifier::new(&m.model)),
-                Arc::clone(&telemetry),
-            );
+            rings.fri.1,
+            Some(rings.publish.0),
+            rec_tx,
+            model
+                .as_ref()
+                .map(|m: &LoadedModel| OnlineClassifier::new(&m.model)),
+            Arc::clone(&telemetry),
+        );
         classify_loop.to_blackbox = decision_tap;
-        let classify = spawn_classifier(
-            &mut threads,
-            classify_loop,
-            prior,
-            publisher.notifier(),
-        )?;
+        let classify = spawn_classifier(&mut threads, classify_loop, prior, publisher.notifier())?;
         spawn_telemetry(
             &mut threads,
             Arc::clone(&telemetry),

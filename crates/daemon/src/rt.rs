@@ -286,11 +286,12 @@ impl<C: Clock> RtLoop<C> {
                 period_s: msr.desired_msr_sample_time,
                 stat: msr.stat,
                 missing: outcome.missing(),
-                flags: fl | if matches!(outcome, Accepted::Restart { .. }) {
-                    flags::CONTROLLER_RESTARTED
-                } else {
-                    0
-                },
+                flags: fl
+                    | if matches!(outcome, Accepted::Restart { .. }) {
+                        flags::CONTROLLER_RESTARTED
+                    } else {
+                        0
+                    },
                 nvcsw: 0,
                 nivcsw: 0,
                 dropped_before: 0,

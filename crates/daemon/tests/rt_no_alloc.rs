@@ -8,6 +8,8 @@
 //! classifier model and the bundled behaviour prior over a bundled run, through contact, with a
 //! gap, an invalid wrench, a lost marker and a controller restart, pushing to both rings.
 //!
+//! Both run with the flight recorder armed (its rings filled by the loops under test).
+//!
 //! Counts are per thread (both tests may run at once in this binary).
 // Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
 // daemon's own code.
@@ -19,6 +21,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use contactd_daemon::blackbox::{CycleTap, DecisionTap};
 use contactd_daemon::clock::SystemClock;
 use contactd_daemon::rt::{RtLoop, RtParts, reject_names};
 use contactd_daemon::sample::flags;
@@ -59,12 +62,15 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     let addr = socket.local_addr().unwrap();
     let telemetry = Arc::new(Telemetry::new(reject_names(), false, false));
     let (tx, mut rx) = rtrb::RingBuffer::new(8192);
+    // The flight recorder armed: one record per datagram into its own ring.
+    let (btx, mut brx) = rtrb::RingBuffer::new(8192);
     let (latency, mut drain) = latency_exchange(4);
     let shutdown = Arc::new(AtomicBool::new(false));
     let mut rt = RtLoop::new(RtParts {
         socket,
         session: Session::new(SessionConfig::default()),
         tx,
+        blackbox: Some(CycleTap::new(btx)),
         counters: Arc::clone(&telemetry.fri),
         latency,
         wake: None,
@@ -178,6 +184,16 @@ fn rt_loop_does_not_allocate_after_warm_up() {
         restarted += usize::from(s.flags & flags::CONTROLLER_RESTARTED != 0);
     }
     assert_eq!((lost, restarted), (1, 1));
+    // The flight recorder saw every datagram, the lost marker and the rejected one included.
+    let mut outcomes = std::collections::BTreeMap::new();
+    while let Ok(r) = brx.pop() {
+        *outcomes.entry(r.outcome.as_str()).or_insert(0u64) += 1;
+    }
+    assert_eq!(outcomes["lost"], 1);
+    assert_eq!(outcomes["rejected"], 1);
+    assert_eq!(outcomes["duplicate"], 1);
+    assert_eq!(outcomes["gap"], 1);
+    assert_eq!(outcomes["restart"], 1);
 }
 
 #[test]
@@ -234,6 +250,8 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
         Arc::clone(&telemetry),
     );
     l.prior = Some(prior.live);
+    let (btx, brx) = rtrb::RingBuffer::new(8192);
+    l.to_blackbox = Some(DecisionTap::new(btx));
     // Warm-up (not counted): the first 200 samples, before contact.
     for s in &samples[..200] {
         tx.push(*s).unwrap();
@@ -259,6 +277,11 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
     }
     assert_eq!(out.len(), n);
     assert_eq!(rrx.slots(), n, "the recorder ring got every sample too");
+    assert_eq!(
+        brx.slots(),
+        n - 1,
+        "the flight recorder got every decision but the lost marker's"
+    );
     let valid = out
         .iter()
         .filter(|c| c.prior.is_some_and(|p| p.valid))

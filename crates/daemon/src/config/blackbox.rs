@@ -218,12 +218,22 @@ fn err(key: &str, value: impl std::fmt::Display, expected: &str) -> ConfigError 
     }
 }
 
-fn secs(key: &str, v: Option<f64>, default: f64, lo: f64, hi: f64) -> Result<Duration, ConfigError> {
+fn secs(
+    key: &str,
+    v: Option<f64>,
+    default: f64,
+    lo: f64,
+    hi: f64,
+) -> Result<Duration, ConfigError> {
     let v = v.unwrap_or(default);
     if v.is_finite() && (lo..=hi).contains(&v) {
         Ok(Duration::from_secs_f64(v))
     } else {
-        Err(err(key, v, &format!("expected a number of seconds in {lo}..={hi}")))
+        Err(err(
+            key,
+            v,
+            &format!("expected a number of seconds in {lo}..={hi}"),
+        ))
     }
 }
 
@@ -258,7 +268,8 @@ impl RawBlackbox {
                 let mut bits = 0;
                 for t in list {
                     let Some(k) = TriggerKind::parse(t) else {
-                        let names: Vec<&str> = TriggerKind::ALL.iter().map(|k| k.as_str()).collect();
+                        let names: Vec<&str> =
+                            TriggerKind::ALL.iter().map(|k| k.as_str()).collect();
                         return Err(err(
                             "blackbox.triggers",
                             format!("{t:?}"),
@@ -276,8 +287,13 @@ impl RawBlackbox {
             history: secs("blackbox.history_s", self.history_s, 10.0, 0.5, 120.0)?,
             post: secs("blackbox.post_s", self.post_s, 2.0, 0.0, 60.0)?,
             rate_hz: int("blackbox.rate_hz", self.rate_hz, 1000, 10, 10_000)? as u32,
-            late_reply_us: int("blackbox.late_reply_us", self.late_reply_us, 500, 10, 1_000_000)?
-                as u32,
+            late_reply_us: int(
+                "blackbox.late_reply_us",
+                self.late_reply_us,
+                500,
+                10,
+                1_000_000,
+            )? as u32,
             late_cycle_us: int(
                 "blackbox.late_cycle_us",
                 self.late_cycle_us,
@@ -285,10 +301,21 @@ impl RawBlackbox {
                 100,
                 10_000_000,
             )? as u32,
-            min_interval: secs("blackbox.min_interval_s", self.min_interval_s, 30.0, 0.0, 3600.0)?,
+            min_interval: secs(
+                "blackbox.min_interval_s",
+                self.min_interval_s,
+                30.0,
+                0.0,
+                3600.0,
+            )?,
             max_dumps: int("blackbox.max_dumps", self.max_dumps, 20, 1, 10_000)? as u32,
-            max_bytes: int("blackbox.max_bytes", self.max_bytes, 256 << 20, 1 << 20, 1 << 40)?
-                as u64,
+            max_bytes: int(
+                "blackbox.max_bytes",
+                self.max_bytes,
+                256 << 20,
+                1 << 20,
+                1 << 40,
+            )? as u64,
             ring_capacity: int(
                 "blackbox.ring_capacity",
                 self.ring_capacity,
@@ -321,11 +348,21 @@ mod tests {
             triggers: Some(vec!["gaps".into()]),
             ..RawBlackbox::default()
         };
-        assert!(bad.validate().unwrap_err().to_string().contains("blackbox.triggers"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("blackbox.triggers")
+        );
         let bad = RawBlackbox {
             history_s: Some(0.0),
             ..RawBlackbox::default()
         };
-        assert!(bad.validate().unwrap_err().to_string().contains("blackbox.history_s"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("blackbox.history_s")
+        );
     }
 }
