@@ -30,6 +30,10 @@ pub enum Kind {
     /// filtered, with the expected calibration error) from an eval report (`.json`), or from
     /// a run with `--model`.
     Calibration,
+    /// A flight-recorder dump (`blackbox-*.mcap`): reply latency, arrival lateness, the
+    /// controller's state and quality, gaps, rejections and lost markers, the classifier's
+    /// decisions, and the trigger line, over time from the trigger.
+    Blackbox,
 }
 
 /// Plot a run (and, with `--kind`, other figures) to PNG or SVG.
@@ -89,6 +93,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let run = contactd_recording::load_run(&args.input)
                 .with_context(|| format!("loading {}", args.input.display()))?;
             plot::run::plot_run(&run, args.title, &args.output)?;
+        }
+        Kind::Blackbox => {
+            let dump = contactd_daemon::blackbox::read_dump(&args.input)
+                .with_context(|| format!("reading {}", args.input.display()))?;
+            let title = args.title.clone().unwrap_or_else(|| {
+                let name = args
+                    .input
+                    .file_name()
+                    .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+                let triggers = dump.meta.get("triggers").map_or("", String::as_str);
+                let mut kinds: Vec<&str> = triggers.split(',').filter(|s| !s.is_empty()).collect();
+                kinds.dedup();
+                format!("{name}: {}", kinds.join(", "))
+            });
+            plot::blackbox::plot_blackbox(&dump, title, &args.output)?;
         }
         Kind::CsrVsM
         | Kind::Outputs
@@ -201,7 +220,7 @@ fn classifier_figure(kind: Kind, args: &Args) -> anyhow::Result<()> {
             });
             plot::classifier::confusion_heatmap(conf, &title, &args.output)
         }
-        Kind::Run => Err(anyhow!("--kind run is not a classifier figure")),
+        Kind::Run | Kind::Blackbox => Err(anyhow!("--kind {kind:?} is not a classifier figure")),
     }
 }
 

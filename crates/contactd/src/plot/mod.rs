@@ -7,8 +7,10 @@
 //!   a [`Figure`] a white drawing area; figures are written once, generic over the backend.
 //! - Shared look: [`CHANNEL_COLORS`] for `fx fy fz tx ty tz`, [`phase_color`] for phase shading.
 //!
-//! Kinds: [`run`] (the six wrench channels of a run with phase shading).
+//! Kinds: [`run`] (the six wrench channels of a run with phase shading), [`blackbox`] (the
+//! timeline of a flight-recorder dump).
 
+pub mod blackbox;
 pub mod classifier;
 pub mod prior;
 pub mod run;
