@@ -3,6 +3,8 @@
 //! FRI thread is seen as a late cycle, and a failing or full dump directory or a slow flight
 //! recorder loses dumps (counted), never FRI answers.
 //!
+//! The dump is also read by the PyPI `mcap` reader (`tests/python/check_mcap.py`).
+//!
 //! No test asserts a latency: every wait is bounded and generous.
 #![allow(clippy::disallowed_methods)]
 
@@ -150,6 +152,16 @@ fn emulator_faults_fire_their_triggers_and_the_dump_matches_the_emulator() {
     let t0 = d.triggers[0].mono_ns;
     assert!(d.cycles.iter().filter(|c| c.mono_ns < t0).count() > 10);
     assert!(d.cycles.iter().filter(|c| c.mono_ns > t0).count() > 10);
+    // The PyPI reader (CRCs, every message against the schema in the file) agrees.
+    let spec = serde_json::json!({
+        "topics": {
+            "/blackbox/cycle": d.cycles.len(),
+            "/blackbox/trigger": d.triggers.len(),
+            "/blackbox/decision": null,
+        },
+        "metadata": {"blackbox": {"trigger": d.triggers[0].kind, "cycles": d.cycles.len().to_string()}},
+    });
+    check_mcap(&[&s.summary.blackbox_dumps[0]], &spec);
 }
 
 /// A stall of the FRI thread (the test simply stops stepping the real loop for 150 ms) is a
