@@ -148,10 +148,24 @@ fn emulator_faults_fire_their_triggers_and_the_dump_matches_the_emulator() {
     assert!(fr.iter().all(|c| (0.0..=1.0).contains(&c.answer_rate)));
     assert!(fr.last().unwrap().answer_rate > 0.5);
     assert!(fr.iter().all(|c| (c.period_s - 0.010).abs() < 1e-6));
-    // Before and after the first trigger.
+    // Records before and after the triggers: the first one (early in the run, on a loaded
+    // host possibly a late reply of the first cycles) and the fallback at friStop.
     let t0 = d.triggers[0].mono_ns;
-    assert!(d.cycles.iter().filter(|c| c.mono_ns < t0).count() > 10);
-    assert!(d.cycles.iter().filter(|c| c.mono_ns > t0).count() > 10);
+    assert!(d.cycles.iter().filter(|c| c.mono_ns > t0).count() > 100);
+    let tf = d
+        .triggers
+        .iter()
+        .find(|t| t.kind == "fallback")
+        .unwrap()
+        .mono_ns;
+    assert!(d.cycles.iter().filter(|c| c.mono_ns < tf).count() > 100);
+    assert!(
+        d.cycles
+            .iter()
+            .filter(|c| c.mono_ns > tf && fresh(c))
+            .count()
+            >= 3
+    );
     // The PyPI reader (CRCs, every message against the schema in the file) agrees.
     let spec = serde_json::json!({
         "topics": {

@@ -27,7 +27,8 @@
 //!   A failed write (unwritable directory, full disk) is counted `write_errors` and logged; the
 //!   partial file is removed. None of it can reach the FRI thread: while this thread writes, the
 //!   ring (16 384 slots by default, 16 s at 1 kHz) buffers, and if it overflows records are lost,
-//!   counted, never answers.
+//!   counted, never answers. The thread runs at nice +10, so a dump being written yields the
+//!   CPU to the FRI thread on a host without SCHED_FIFO.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -982,6 +983,7 @@ impl BlackboxLoop {
     /// then is written with what it has.
     pub fn run(mut self) -> BlackboxOutcome {
         self.telemetry.blackbox_enabled.store(true, Relaxed);
+        lower_own_priority();
         loop {
             let n = self.drain();
             self.poll_dump(clock::mono_ns(), false);
@@ -998,6 +1000,15 @@ impl BlackboxLoop {
             dumps: std::mem::take(&mut self.written),
         }
     }
+}
+
+/// Nice +10 for the calling thread only (Linux nice values are per thread): writing a dump
+/// (tens of ms of JSON and zstd) must never take a core from the FRI thread when it runs
+/// without SCHED_FIFO. Best effort: a failure leaves the default priority.
+#[allow(unsafe_code)]
+fn lower_own_priority() {
+    // SAFETY: `nice` takes a plain integer and touches only the calling thread's priority.
+    let _ = unsafe { libc::nice(10) };
 }
 
 /// The FRI wire codes of a quality, for records built in tests.
