@@ -25,8 +25,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Layer of every workspace crate, bottom up. A normal dependency must point to a lower number.
 LAYERS = {
     "contactd-fri": 0,
+    "contactd-realtime": 0,
     "contactd-gmm": 0,
-    "contactd-hostcheck": 0,
+    "contactd-hostcheck": 1,
     "contactd-recording": 0,
     "contactd-subscriber": 0,
     "contactd-test-support": 0,
