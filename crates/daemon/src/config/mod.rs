@@ -11,6 +11,7 @@
 //! one place ([`Config::from_raw`]), however the values arrived. [`Config::to_toml`] writes the
 //! effective configuration with every key explicit (what a recording attaches).
 
+pub mod blackbox;
 mod error;
 pub mod publish;
 
@@ -22,6 +23,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+pub use blackbox::{BlackboxConfig, RawBlackbox, TriggerKind};
 pub use error::ConfigError;
 use error::invalid;
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
@@ -56,6 +58,9 @@ pub struct RawConfig {
     /// `[telemetry]`.
     #[serde(default)]
     pub telemetry: RawTelemetry,
+    /// `[blackbox]`.
+    #[serde(default)]
+    pub blackbox: RawBlackbox,
 }
 
 /// `[fri]` as written.
@@ -301,6 +306,7 @@ pub struct Config {
     pub(crate) publish: PublishConfig,
     pub(crate) record: RecordConfig,
     pub(crate) telemetry: TelemetryConfig,
+    pub(crate) blackbox: BlackboxConfig,
 }
 
 impl Config {
@@ -327,6 +333,10 @@ impl Config {
     /// `[record]`.
     pub fn record(&self) -> &RecordConfig {
         &self.record
+    }
+    /// `[blackbox]`.
+    pub fn blackbox(&self) -> &BlackboxConfig {
+        &self.blackbox
     }
     /// `[telemetry]`.
     pub fn telemetry(&self) -> &TelemetryConfig {
@@ -503,6 +513,7 @@ impl Config {
                         .map_or(0.0, |d| d.as_secs_f64()),
                 ),
             },
+            blackbox: self.blackbox.to_raw(),
         }
     }
 
@@ -762,6 +773,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
     }
 
     let publish = raw.publish.validate()?;
+    let blackbox = raw.blackbox.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -804,6 +816,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         telemetry: TelemetryConfig {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
+        blackbox,
     })
 }
 
