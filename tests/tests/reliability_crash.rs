@@ -47,6 +47,7 @@ fn start_daemon(dir: &Path) -> Daemon {
     .expect("config");
     let record = dir.join("session.mcap");
     let child = Command::new(contactd_binary())
+        .current_dir(dir)
         .arg("run")
         .arg("--config")
         .arg(&cfg)
@@ -85,6 +86,7 @@ fn second_recorder(dir: &Path, record: &Path) -> (std::process::ExitStatus, Stri
     )
     .expect("config");
     let mut child = Command::new(contactd_binary())
+        .current_dir(dir)
         .arg("run")
         .arg("--config")
         .arg(&cfg)

@@ -32,6 +32,8 @@ fn run_answers_fri_and_sigterm_finishes_the_recording() {
     let fri = free_port();
     let publish = free_port();
     let mut child = Command::new(env!("CARGO_BIN_EXE_contactd"))
+        // Flight-recorder dumps (blackbox.dir is relative) land in the temp dir.
+        .current_dir(dir.path())
         .args(["run", "--config"])
         .arg(&cfg)
         .args(["--fri-listen", &format!("127.0.0.1:{fri}")])
