@@ -52,8 +52,18 @@ fn live_decisions_equal_offline_classification_and_the_recording_reads_back() {
     // The controller's view: every measurement answered, every reply well-formed and mirrored
     // (timing is judged in krc_judgement.rs).
     let r = &s.report;
-    assert!(r.sent as usize >= N, "{}", r.summary());
-    assert_eq!(r.answered, r.sent, "{}", r.summary());
+    // On a loaded host the emulator (a normal-priority thread) can be starved for ~100 ms, and
+    // datagrams it then sends in a burst can overflow the daemon's small FRI receive buffer:
+    // the daemon's own counters say whether a measurement never reached it.
+    let why = format!(
+        "{}\ndaemon: {:?}\n{:?}\nreply latency ns {:?}",
+        r.summary(),
+        s.summary.snapshot.fri,
+        s.summary.snapshot.sequence,
+        s.summary.snapshot.latency_ns.reply
+    );
+    assert!(r.sent as usize >= N, "{why}");
+    assert_eq!(r.answered, r.sent, "{why}");
     let v = &r.violations;
     assert_eq!(v.total() - v.late_reply, 0, "{v:?}");
     assert!(r.run.reached_end);

@@ -18,8 +18,10 @@
 //!
 //! A full downstream
 //! ring drops that sample for that consumer only, counts it and flags the next one it gets
-//! `RING_OVERFLOW`. The thread parks with a short timeout (and is unparked by the FRI thread)
-//! rather than spinning; it ends when the FRI side has hung up and the ring is empty.
+//! `RING_OVERFLOW`. The thread sleeps until the FRI thread unparks it (after every push and
+//! when it hangs up), takes everything in the ring at once, and wakes the publisher once per
+//! batch; it ends when the FRI side has hung up and the ring is empty, and then wakes the
+//! recorder so it ends too.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
@@ -32,8 +34,11 @@ use crate::clock;
 use crate::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::telemetry::Telemetry;
 
-/// Longest park between ring checks: bounds added latency if an unpark is missed.
-pub const PARK: Duration = Duration::from_micros(500);
+/// Longest park between ring checks, a backstop only: the FRI thread unparks this thread after
+/// every push and when it hangs up, and an unpark that comes before the park is kept as a token
+/// (`std::thread::park`), so none is missed. A short timeout here was ~2000 wake-ups per second
+/// without work (issue 20).
+pub const PARK: Duration = Duration::from_millis(100);
 
 /// The behaviour prior as the classifier thread runs it: the predictor and the material code
 /// it is asked about (fixed for the session).
@@ -59,6 +64,9 @@ pub struct ClassifyLoop {
     pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
     /// Wakes the publisher after pushing (it otherwise drains on its own tick).
     pub publish_notify: Option<crate::publish::PublishNotifier>,
+    /// The recorder thread, woken when its ring is half full and once when this thread ends
+    /// (it otherwise sleeps a flush interval at a time).
+    pub record_wake: Option<std::thread::Thread>,
     /// The classifier, when a model is loaded.
     pub classifier: Option<OnlineClassifier>,
     /// The behaviour prior, when one is loaded (set after [`ClassifyLoop::new`]).
@@ -84,6 +92,7 @@ impl ClassifyLoop {
             to_publish,
             to_record,
             publish_notify: None,
+            record_wake: None,
             classifier,
             prior: None,
             telemetry,
@@ -198,6 +207,14 @@ impl ClassifyLoop {
         {
             p.notify();
         }
+        // The recorder sleeps a whole flush interval; a small ring (rt.ring_capacity) at a high
+        // rate could fill meanwhile, so wake it early once the ring is half full.
+        if n > 0
+            && let (Some(tx), Some(t)) = (self.to_record.as_ref(), self.record_wake.as_ref())
+            && tx.slots() < tx.buffer().capacity() / 2
+        {
+            t.unpark();
+        }
         n
     }
 
@@ -213,6 +230,11 @@ impl ClassifyLoop {
             }
         }
         // Dropping the producers here tells the publisher and recorder the stream ended.
+        let record_wake = self.record_wake.take();
+        drop(self);
+        if let Some(t) = record_wake {
+            t.unpark();
+        }
         Ok(())
     }
 }
@@ -268,6 +290,30 @@ mod tests {
         let c = prx.pop().unwrap();
         assert_eq!(c.seq, 5);
         assert!(c.flags & flags::RING_OVERFLOW != 0);
+    }
+
+    /// The recorder sleeps a flush interval at a time; a half-full ring wakes it early so a
+    /// small ring cannot overflow meanwhile.
+    #[test]
+    fn a_half_full_record_ring_wakes_the_recorder() {
+        let (mut tx, rx) = rtrb::RingBuffer::new(16);
+        let (rtx, rrx) = rtrb::RingBuffer::new(8);
+        let t = Arc::new(Telemetry::new(
+            [""; crate::telemetry::REJECT_SLOTS],
+            false,
+            false,
+        ));
+        // One park: a spurious return could only make this pass wrongly, never fail.
+        let recorder = crate::threads::spawn_named("test-recorder", std::thread::park).unwrap();
+        let mut l = ClassifyLoop::new(rx, None, Some(rtx), None, t);
+        l.record_wake = Some(recorder.thread().clone());
+        for k in 0..5 {
+            tx.push(sample(k, 0, 0, 1)).unwrap();
+        }
+        assert_eq!(l.drain(), 5);
+        // Joins only because drain unparked it (5 of 8 slots taken): it would hang otherwise.
+        recorder.join().unwrap();
+        assert_eq!(rrx.slots(), 5);
     }
 
     #[test]

@@ -190,9 +190,9 @@ impl Daemon {
             }
             _ => None,
         };
-        let (record_outcome, rec_tx) = match record_outcome {
-            Some((rx, tx)) => (Some(rx), Some(tx)),
-            None => (None, None),
+        let (record_outcome, rec_tx, record_wake) = match record_outcome {
+            Some(((rx, thread), tx)) => (Some(rx), Some(tx), Some(thread)),
+            None => (None, None, None),
         };
         let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
         let publish_addr = publisher.local_addr();
@@ -209,6 +209,7 @@ impl Daemon {
             ),
             prior,
             publisher.notifier(),
+            record_wake,
         )?;
         spawn_telemetry(
             &mut threads,
@@ -255,7 +256,7 @@ fn spawn_recorder(
     phases: &[String],
     prior: Option<&LoadedPrior>,
     telemetry: &Arc<Telemetry>,
-) -> Result<mpsc::Receiver<RecordOutcome>, DaemonError> {
+) -> Result<(mpsc::Receiver<RecordOutcome>, std::thread::Thread), DaemonError> {
     let mut l = record::RecordLoop::new(
         rx,
         writer,
@@ -274,8 +275,9 @@ fn spawn_recorder(
         Ok(())
     })
     .map_err(spawn_err(name))?;
+    let thread = h.thread().clone();
     threads.watch(name, false, h);
-    Ok(outcome)
+    Ok((outcome, thread))
 }
 
 /// The publisher (its own tokio thread, started by [`Publisher::spawn`]).
@@ -296,11 +298,13 @@ fn spawn_classifier(
     mut cl: classify::ClassifyLoop,
     prior: Option<LoadedPrior>,
     notify: publish::PublishNotifier,
+    record_wake: Option<std::thread::Thread>,
 ) -> Result<std::thread::Thread, DaemonError> {
     cl.prior = prior.map(|p| p.live);
-    // The recorder is not woken per sample: it polls every flush_interval / 10 and the ring
-    // holds seconds of samples, which saves a futex wake per cycle.
+    // The recorder is not woken per sample: it wakes once per flush_interval and takes every
+    // sample waiting; the classifier wakes it when the ring is half full and when it ends.
     cl.publish_notify = Some(notify);
+    cl.record_wake = record_wake;
     let name = "contactd-classify";
     let h = spawn_named(name, move || cl.run()).map_err(spawn_err(name))?;
     let thread = h.thread().clone();
@@ -356,7 +360,9 @@ fn spawn_telemetry(
         let mut last_status = clock::mono_ns();
         let mut other = OtherSourceLog::default();
         while !stop.load(Ordering::Relaxed) {
-            std::thread::park_timeout(Duration::from_millis(50));
+            // 100 ms: the FRI thread hands a histogram over every 100 ms (4 spares), and the
+            // status line's shortest period is 0.1 s; waking more often is work for nothing.
+            std::thread::park_timeout(Duration::from_millis(100));
             drain.drain_into(&t);
             t.set_publish(publisher.stats());
             other.tick(&t, clock::mono_ns());

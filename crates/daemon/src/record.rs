@@ -404,8 +404,10 @@ impl RecordLoop {
                 if self.rx.is_abandoned() && self.rx.is_empty() {
                     break;
                 }
-                // Sleep a fraction of the flush interval; there is no deadline here beyond it.
-                std::thread::park_timeout(self.flush_interval / 10);
+                // Nothing to do before the next flush: the classifier wakes this thread when
+                // the ring is half full and when the stream ends. One wake-up per flush
+                // interval, each taking every sample waiting.
+                std::thread::park_timeout(self.flush_interval);
             }
         }
         let samples = self.samples;

@@ -146,6 +146,13 @@ impl<C: Clock> RtLoop<C> {
         }
         // Final hand-over so the summary has every latency; the ring side drops last.
         self.latency.hand_over();
+        // Drop the producer, then wake the classifier: it sleeps until data or this hang-up
+        // (no polling timeout needed to notice the end).
+        let wake = self.wake.take();
+        drop(self);
+        if let Some(t) = wake {
+            t.unpark();
+        }
     }
 
     /// One receive (or timeout) and everything that follows from it.

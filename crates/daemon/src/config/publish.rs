@@ -149,7 +149,7 @@ impl Default for RawPublish {
             max_decimation: 10_000,
             encoding: Encoding::Binary,
             nak_rate_per_s: 100,
-            drain_interval_us: 1000,
+            drain_interval_us: 100_000,
             dscp: 0,
             destinations: Vec::new(),
         }
@@ -233,11 +233,11 @@ impl RawPublish {
                 "expected an integer in 0..=100000 (0 = never send NAKs)",
             ));
         }
-        if !(50..=1000).contains(&self.drain_interval_us) {
+        if !(50..=1_000_000).contains(&self.drain_interval_us) {
             return Err(err(
                 "publish.drain_interval_us",
                 self.drain_interval_us,
-                "expected microseconds in 50..=1000",
+                "expected microseconds in 50..=1000000",
             ));
         }
         if self.dscp > 63 {
@@ -419,10 +419,10 @@ mod tests {
             ),
             (
                 RawPublish {
-                    drain_interval_us: 5000,
+                    drain_interval_us: 5_000_000,
                     ..Default::default()
                 },
-                "publish.drain_interval_us = 5000",
+                "publish.drain_interval_us = 5000000",
             ),
             (
                 RawPublish {

@@ -13,8 +13,9 @@
 //! - One named thread (`contactd-publish`) running a tokio `current_thread` runtime; one UDP
 //!   socket for control and data (plus one send socket per multicast static destination,
 //!   because TTL and interface are per-socket options).
-//! - The ring is drained every `publish.drain_interval_us` (≤ 1 ms) and whenever
-//!   [`PublishNotifier::notify`] is called, so a producer that notifies gets sub-tick latency.
+//! - The ring is drained whenever [`PublishNotifier::notify`] is called (once per classifier
+//!   batch) and, as a backstop, every `publish.drain_interval_us` (default 100 ms): a producer
+//!   that notifies gets its samples out at once, and an idle publisher does not wake.
 //! - Each sample is encoded at most once per encoding, into reused buffers (no allocation per
 //!   sample once the JSON buffer has grown to size), then sent to every confirmed lease that
 //!   wants it and every static destination.
