@@ -53,14 +53,18 @@ fn live_decisions_equal_offline_classification_and_the_recording_reads_back() {
     // The controller's view: every measurement answered, every reply well-formed and mirrored
     // (timing is judged in krc_judgement.rs).
     let r = &s.report;
-    assert!(r.sent as usize >= N, "{}", r.summary());
-    assert_eq!(
-        r.answered,
-        r.sent,
-        "{}\nhost stalls: {:?}",
+    // If this fails, the daemon's own counters and the host stalls say whether a measurement
+    // never reached it (see `ride_out_host_stalls`).
+    let why = format!(
+        "{}\ndaemon: {:?}\n{:?}\nreply latency ns {:?}\nhost stalls: {:?}",
         r.summary(),
+        s.summary.snapshot.fri,
+        s.summary.snapshot.sequence,
+        s.summary.snapshot.latency_ns.reply,
         s.stalls
     );
+    assert!(r.sent as usize >= N, "{why}");
+    assert_eq!(r.answered, r.sent, "{why}");
     let v = &r.violations;
     assert_eq!(v.total() - v.late_reply, 0, "{v:?}");
     assert!(r.run.reached_end);
