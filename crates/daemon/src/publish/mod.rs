@@ -14,8 +14,9 @@
 //!   socket for control and data (plus one send socket per multicast static destination,
 //!   because TTL and interface are per-socket options).
 //! - The ring is drained whenever [`PublishNotifier::notify`] is called (once per classifier
-//!   batch) and, as a backstop, every `publish.drain_interval_us` (default 100 ms): a producer
-//!   that notifies gets its samples out at once, and an idle publisher does not wake.
+//!   batch, while anyone is subscribed or a static destination is set) and, as a backstop,
+//!   every `publish.drain_interval_us` (default 100 ms): a producer that notifies gets its
+//!   samples out at once, and a publisher nobody listens to does not wake per cycle.
 //! - Each sample is encoded at most once per encoding, into reused buffers (no allocation per
 //!   sample once the JSON buffer has grown to size), then sent to every confirmed lease that
 //!   wants it and every static destination.
@@ -167,9 +168,15 @@ struct Shared {
 pub struct PublishNotifier(Arc<Shared>);
 
 impl PublishNotifier {
-    /// Asks the publisher to drain the ring; a wake while it is busy is kept, not lost.
+    /// Asks the publisher to drain the ring; a wake while it is busy is kept, not lost. With
+    /// no confirmed subscriber and no static destination it does nothing: nobody is waiting
+    /// for the samples, and the backstop tick (`publish.drain_interval_us`) still drains and
+    /// counts them, so a thread wake-up per cycle is saved (`scripts/bench_floor.sh`).
     pub fn notify(&self) {
-        self.0.notify.notify_one();
+        let s = &self.0;
+        if s.subscribers.load(Relaxed) + s.statics.load(Relaxed) > 0 {
+            s.notify.notify_one();
+        }
     }
 }
 
