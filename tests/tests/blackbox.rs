@@ -258,19 +258,21 @@ fn a_stalled_fri_thread_is_a_late_cycle_with_records_before_and_after() {
     let out = l.run();
     assert_eq!(out.dumps.len(), 1, "{:?}", telemetry.snapshot().blackbox);
     let d = read_dump(&out.dumps[0]).unwrap();
-    assert_eq!(d.triggers[0].kind, "late_cycle");
-    let at = d
-        .cycles
-        .iter()
-        .find(|c| c.mono_ns == d.triggers[0].mono_ns)
-        .unwrap();
-    assert!(at.lateness_ns.unwrap() > 50_000_000, "{at:?}");
-    // The stalled record is the first after the ones answered before the stall.
+    // The stalled record is the first after the ones answered before the stall. The host may
+    // stall this test too (a CI run saw it at record 37): that is another `late_cycle`, merged
+    // into the same dump, so look for ours by its place rather than taking the first trigger.
     let fr: Vec<&CycleMsg> = d.cycles.iter().filter(|c| fresh(c)).collect();
-    let k = fr.iter().position(|c| c.mono_ns == at.mono_ns).unwrap();
-    assert_eq!(
-        k as u64, before,
-        "records before the stall: every one since the first"
+    let k = before as usize;
+    let at = fr
+        .get(k)
+        .expect("the dump holds every record since the first");
+    assert!(at.lateness_ns.unwrap() > 50_000_000, "{at:?}");
+    assert!(
+        d.triggers
+            .iter()
+            .any(|t| t.kind == "late_cycle" && t.mono_ns == at.mono_ns),
+        "the stall is a late_cycle trigger: {:?}",
+        d.triggers
     );
     assert!(fr.len() - k > 100, "records after the stall");
     // Answered all the same (late, as a stalled remote would).
