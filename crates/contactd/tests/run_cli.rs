@@ -107,3 +107,100 @@ fn run_answers_fri_and_sigterm_finishes_the_recording() {
     assert_eq!(run.len(), usize::from(answered));
     assert!(report.attachments.iter().any(|a| a.name == "contactd.toml"));
 }
+
+/// SIGUSR1 asks the running daemon's flight recorder for a dump (`docs/blackbox.md`): the
+/// file appears with the `request` trigger and holds the measurements answered before it.
+#[test]
+fn sigusr1_writes_a_flight_recorder_dump() {
+    let dir = tempfile::tempdir().unwrap();
+    let bb = dir.path().join("bb");
+    let cfg = dir.path().join("contactd.toml");
+    // Only the request trigger, so a late reply on a loaded host cannot take the dump first.
+    std::fs::write(
+        &cfg,
+        format!(
+            "[telemetry]\nstatus_interval_s = 0\n[blackbox]\ndir = {:?}\npost_s = 0.2\n\
+             triggers = [\"request\"]\n",
+            bb.display().to_string()
+        ),
+    )
+    .unwrap();
+    let fri = free_port();
+    let child = Command::new(env!("CARGO_BIN_EXE_contactd"))
+        .current_dir(dir.path())
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args(["--fri-listen", &format!("127.0.0.1:{fri}")])
+        .args(["--publish-listen", &format!("127.0.0.1:{}", free_port())])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let krc = UdpSocket::bind("127.0.0.1:0").unwrap();
+    krc.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut buf = [0u8; MSR_LEN];
+    let mut reply = [0u8; 1024];
+    let mut seq = 0u16;
+    let mut answered = Vec::new();
+    // One measurement, answered or timed out; the daemon needs a moment to bind at first.
+    let mut cycle = |seq: &mut u16| {
+        MsrRepr {
+            send_seq: *seq,
+            ..MsrRepr::default()
+        }
+        .emit(&mut buf);
+        krc.send_to(&buf, ("127.0.0.1", fri)).unwrap();
+        *seq = seq.wrapping_add(1);
+        krc.recv_from(&mut reply)
+            .ok()
+            .and_then(|(n, _)| CmdRepr::parse(&reply[..n]).ok())
+            .map(|c| c.refl_seq)
+    };
+    let start = Instant::now();
+    while answered.len() < 100 {
+        assert!(start.elapsed() < Duration::from_secs(20), "no answers");
+        answered.extend(cycle(&mut seq));
+    }
+    assert!(
+        Command::new("kill")
+            .args(["-USR1", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    // Keep the controller talking while the dump's post window passes and the file is written.
+    let dump = loop {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no dump in {}",
+            bb.display()
+        );
+        cycle(&mut seq);
+        let found = std::fs::read_dir(&bb).ok().and_then(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .find(|p| p.to_string_lossy().ends_with("-request.mcap"))
+        });
+        if let Some(p) = found {
+            break p;
+        }
+    };
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let d = contactd_daemon::blackbox::read_dump(&dump).unwrap();
+    assert_eq!(d.triggers[0].kind, "request");
+    // The history holds the measurements answered before the request (10 s by default).
+    let seqs: Vec<u16> = d.cycles.iter().map(|c| c.fri_seq).collect();
+    for s in &answered {
+        assert!(seqs.contains(s), "measurement {s} missing from the dump");
+    }
+}
