@@ -1,222 +1,24 @@
-//! Hand-written XCDR1 little-endian (`CDR_LE`) for the three ROS 2 types we record and our own
-//! `contactd_msgs/msg/ClassifierOutput` (layout in `docs/recording-format.md`).
-//!
-//! Alignment is relative to the first byte after the 4-byte encapsulation header, as the ROS 2
-//! RMW layers and `mcap_ros2` expect: primitives align to their own size (f64 to 8).
+//! The messages we record, in XCDR1 little endian (`CDR_LE`): three ROS 2 types and our own
+//! `contactd_msgs/msg/ClassifierOutput` (layout in `docs/recording-format.md`). The CDR writer
+//! and reader and the `WrenchStamped` encoder are `contactd-ros2`'s, shared with the daemon's
+//! ROS 2 publisher, so a recorded message and a published one are the same bytes.
 
-/// `00 01 00 00`: CDR, little endian, no options.
-const ENCAPSULATION: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+pub(crate) use contactd_ros2::cdr::Header;
+use contactd_ros2::cdr::{CdrError, CdrReader, CdrWriter};
+use contactd_ros2::msgs::{decode_wrench_stamped, encode_wrench_stamped};
 
-/// A `std_msgs/Header` (stamp + frame id).
-#[derive(Clone, Debug, PartialEq)]
-pub(crate) struct Header {
-    pub sec: i32,
-    pub nanosec: u32,
-    pub frame_id: String,
-}
-
-impl Header {
-    /// The header stamp for `ns` since the epoch (times beyond year 2038 saturate `sec`).
-    pub(crate) fn from_ns(ns: u64, frame_id: &str) -> Header {
-        Header {
-            sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX),
-            nanosec: (ns % 1_000_000_000) as u32,
-            frame_id: frame_id.to_string(),
-        }
-    }
-
-    /// Nanoseconds of the stamp; `None` for a negative stamp or nanosec >= 1e9.
-    pub(crate) fn ns(&self) -> Option<u64> {
-        if self.sec < 0 || self.nanosec >= 1_000_000_000 {
-            return None;
-        }
-        Some(self.sec as u64 * 1_000_000_000 + u64::from(self.nanosec))
-    }
-}
-
-/// Serialises into a reusable buffer.
-pub(crate) struct CdrWriter<'a> {
-    buf: &'a mut Vec<u8>,
-}
-
-impl<'a> CdrWriter<'a> {
-    pub(crate) fn new(buf: &'a mut Vec<u8>) -> Self {
-        buf.clear();
-        buf.extend_from_slice(&ENCAPSULATION);
-        CdrWriter { buf }
-    }
-    fn align(&mut self, n: usize) {
-        let pos = self.buf.len() - ENCAPSULATION.len();
-        let pad = (n - pos % n) % n;
-        self.buf.extend(std::iter::repeat_n(0u8, pad));
-    }
-    pub(crate) fn u8(&mut self, v: u8) {
-        self.buf.push(v);
-    }
-    pub(crate) fn f32(&mut self, v: f32) {
-        self.align(4);
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(crate) fn f32_seq(&mut self, vs: impl ExactSizeIterator<Item = f32>) {
-        self.u32(vs.len() as u32);
-        for v in vs {
-            self.f32(v);
-        }
-    }
-    pub(crate) fn u32(&mut self, v: u32) {
-        self.align(4);
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(crate) fn i32(&mut self, v: i32) {
-        self.align(4);
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(crate) fn f64(&mut self, v: f64) {
-        self.align(8);
-        self.buf.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(crate) fn string(&mut self, s: &str) {
-        self.u32(s.len() as u32 + 1);
-        self.buf.extend_from_slice(s.as_bytes());
-        self.buf.push(0);
-    }
-    pub(crate) fn header(&mut self, h: &Header) {
-        self.i32(h.sec);
-        self.u32(h.nanosec);
-        self.string(&h.frame_id);
-    }
-    pub(crate) fn f64_seq(&mut self, vs: &[f64]) {
-        self.u32(vs.len() as u32);
-        for &v in vs {
-            self.f64(v);
-        }
-    }
-}
-
-/// Reads CDR; every method returns an error text naming the byte offset instead of panicking.
-pub(crate) struct CdrReader<'a> {
-    data: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> CdrReader<'a> {
-    pub(crate) fn new(data: &'a [u8]) -> Result<Self, String> {
-        match data.get(..4) {
-            Some(&[0x00, 0x01, _, _]) => Ok(CdrReader {
-                data: &data[4..],
-                pos: 0,
-            }),
-            Some(other) => Err(format!(
-                "encapsulation {other:02x?} is not CDR_LE (00 01 00 00)"
-            )),
-            None => Err(format!("{} bytes: too short for a CDR message", data.len())),
-        }
-    }
-    fn take(&mut self, align: usize, n: usize) -> Result<&'a [u8], String> {
-        let start = self.pos.div_ceil(align) * align;
-        let end = start
-            .checked_add(n)
-            .filter(|&e| e <= self.data.len())
-            .ok_or_else(|| {
-                format!(
-                    "payload ends at byte {} but {n} more bytes are needed at byte {}",
-                    self.data.len() + 4,
-                    start + 4
-                )
-            })?;
-        self.pos = end;
-        Ok(&self.data[start..end])
-    }
-    pub(crate) fn u32(&mut self) -> Result<u32, String> {
-        let b = self.take(4, 4)?;
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-    // The reader side of ClassifierOutput exists for the layout test; our own reader does not
-    // need the classifier's output.
-    #[cfg(test)]
-    pub(crate) fn u8(&mut self) -> Result<u8, String> {
-        Ok(self.take(1, 1)?[0])
-    }
-    #[cfg(test)]
-    pub(crate) fn f32(&mut self) -> Result<f32, String> {
-        let b = self.take(4, 4)?;
-        Ok(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-    #[cfg(test)]
-    pub(crate) fn f32_seq(&mut self, out: &mut Vec<f32>) -> Result<(), String> {
-        let n = self.u32()? as usize;
-        if n > self.data.len() / 4 + 1 {
-            return Err(format!("sequence length {n} exceeds the payload"));
-        }
-        out.clear();
-        for _ in 0..n {
-            out.push(self.f32()?);
-        }
-        Ok(())
-    }
-    pub(crate) fn i32(&mut self) -> Result<i32, String> {
-        let b = self.take(4, 4)?;
-        Ok(i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-    pub(crate) fn f64(&mut self) -> Result<f64, String> {
-        let b = self.take(8, 8)?;
-        let mut a = [0u8; 8];
-        a.copy_from_slice(b);
-        Ok(f64::from_le_bytes(a))
-    }
-    pub(crate) fn string(&mut self) -> Result<String, String> {
-        let at = self.pos + 4;
-        let len = self.u32()? as usize;
-        if len == 0 {
-            return Err(format!("string at byte {at} has length 0 (no terminator)"));
-        }
-        let b = self.take(1, len)?;
-        Ok(String::from_utf8_lossy(&b[..len - 1]).into_owned())
-    }
-    pub(crate) fn header(&mut self) -> Result<Header, String> {
-        Ok(Header {
-            sec: self.i32()?,
-            nanosec: self.u32()?,
-            frame_id: self.string()?,
-        })
-    }
-    pub(crate) fn f64_seq(&mut self, out: &mut Vec<f64>) -> Result<(), String> {
-        let n = self.u32()? as usize;
-        if n > self.data.len() / 8 + 1 {
-            return Err(format!("sequence length {n} exceeds the payload"));
-        }
-        out.clear();
-        for _ in 0..n {
-            out.push(self.f64()?);
-        }
-        Ok(())
-    }
-    fn string_seq(&mut self) -> Result<Vec<String>, String> {
-        let n = self.u32()? as usize;
-        if n > self.data.len() / 5 + 1 {
-            return Err(format!("sequence length {n} exceeds the payload"));
-        }
-        (0..n).map(|_| self.string()).collect()
-    }
+/// Our readers report errors as text naming the channel and offset.
+fn text(e: CdrError) -> String {
+    e.to_string()
 }
 
 /// `geometry_msgs/msg/WrenchStamped`.
 pub(crate) fn encode_wrench(buf: &mut Vec<u8>, h: &Header, w: &[f64; 6]) {
-    let mut c = CdrWriter::new(buf);
-    c.header(h);
-    for &v in w {
-        c.f64(v);
-    }
+    encode_wrench_stamped(buf, h.stamp(), &h.frame_id, w);
 }
 
 pub(crate) fn decode_wrench(data: &[u8]) -> Result<(Header, [f64; 6]), String> {
-    let mut c = CdrReader::new(data)?;
-    let h = c.header()?;
-    let mut w = [0.0; 6];
-    for v in &mut w {
-        *v = c.f64()?;
-    }
-    Ok((h, w))
+    decode_wrench_stamped(data).map_err(text)
 }
 
 /// `geometry_msgs/msg/PoseStamped` from a 3x4 row-major frame (rotation → unit quaternion).
@@ -233,6 +35,10 @@ pub(crate) fn encode_pose(buf: &mut Vec<u8>, h: &Header, frame: &[f64; 12]) {
 }
 
 pub(crate) fn decode_pose(data: &[u8]) -> Result<(Header, [f64; 12]), String> {
+    decode_pose_cdr(data).map_err(text)
+}
+
+fn decode_pose_cdr(data: &[u8]) -> Result<(Header, [f64; 12]), CdrError> {
     let mut c = CdrReader::new(data)?;
     let h = c.header()?;
     let p = [c.f64()?, c.f64()?, c.f64()?];
@@ -250,26 +56,28 @@ pub(crate) fn decode_pose(data: &[u8]) -> Result<(Header, [f64; 12]), String> {
 pub(crate) fn encode_joints(buf: &mut Vec<u8>, h: &Header, names: &[String], q: &[f64; 7]) {
     let mut c = CdrWriter::new(buf);
     c.header(h);
-    c.u32(names.len() as u32);
-    for n in names {
-        c.string(n);
-    }
+    c.string_seq(names);
     c.f64_seq(q);
     c.f64_seq(&[]);
     c.f64_seq(&[]);
 }
 
 pub(crate) fn decode_joints(data: &[u8]) -> Result<(Header, [f64; 7]), String> {
-    let mut c = CdrReader::new(data)?;
-    let h = c.header()?;
-    let _names = c.string_seq()?;
-    let mut pos = Vec::new();
-    c.f64_seq(&mut pos)?;
+    let (h, pos) = decode_joints_cdr(data).map_err(text)?;
     let q: [f64; 7] = pos
         .as_slice()
         .try_into()
         .map_err(|_| format!("position has {} values, expected 7", pos.len()))?;
     Ok((h, q))
+}
+
+fn decode_joints_cdr(data: &[u8]) -> Result<(Header, Vec<f64>), CdrError> {
+    let mut c = CdrReader::new(data)?;
+    let h = c.header()?;
+    let _names = c.string_seq()?;
+    let mut pos = Vec::new();
+    c.f64_seq(&mut pos)?;
+    Ok((h, pos))
 }
 
 /// One `contactd_msgs/msg/ClassifierOutput` as the writer takes it (values narrowed to `f32` on
@@ -318,6 +126,11 @@ pub(crate) type DecodedClassifierOutput = (i32, u32, u8, u8, f32, u32, [Vec<f32>
 
 #[cfg(test)]
 pub(crate) fn decode_classifier_output(data: &[u8]) -> Result<DecodedClassifierOutput, String> {
+    decode_classifier_output_cdr(data).map_err(text)
+}
+
+#[cfg(test)]
+fn decode_classifier_output_cdr(data: &[u8]) -> Result<DecodedClassifierOutput, CdrError> {
     let mut c = CdrReader::new(data)?;
     let sec = c.i32()?;
     let nanosec = c.u32()?;
