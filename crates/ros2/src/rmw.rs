@@ -273,7 +273,7 @@ pub enum Reliability {
 #[repr(u8)]
 pub enum Durability {
     /// RMW_QOS_POLICY_DURABILITY_TRANSIENT_LOCAL (rmw_zenoh then also serves late joiners
-    /// from a publication cache, which the caller would have to provide).
+    /// from a zenoh-ext AdvancedPublisher cache, which the caller would have to provide).
     TransientLocal = 1,
     /// RMW_QOS_POLICY_DURABILITY_VOLATILE.
     Volatile = 2,
@@ -441,8 +441,8 @@ pub const ATTACHMENT_KEYED_LEN: usize =
 
 /// The attachment of rmw_zenoh 0.2.0–0.2.3 (Jazzy before mid 2025): each value preceded by its
 /// name as a zenoh-ext string (LEB128 length, UTF-8 bytes): `"sequence_number"`, i64,
-/// `"source_timestamp"`, i64, `"source_gid"`, 16-byte sequence. Those versions reject the
-/// keyless form and newer ones reject this one.
+/// `"source_timestamp"`, i64, `"source_gid"`, 16-byte sequence. Those versions cannot read the
+/// keyless form and newer ones cannot read this one (the sample is lost either way).
 pub fn attachment_keyed(
     seq: i64,
     source_timestamp_ns: i64,
