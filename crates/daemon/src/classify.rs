@@ -64,6 +64,8 @@ pub struct ClassifyLoop {
     pub to_record: Option<rtrb::Producer<ClassifiedSample>>,
     /// Decisions to the flight recorder (with a model and `blackbox.enabled`).
     pub to_blackbox: Option<crate::blackbox::DecisionTap>,
+    /// Further consumers of every sample (Zenoh, Foxglove), each with its own ring.
+    pub taps: Vec<crate::tap::OutputTap>,
     /// Wakes the publisher after pushing (it otherwise drains on its own tick).
     pub publish_notify: Option<crate::publish::PublishNotifier>,
     /// The recorder thread, woken when its ring is half full and once when this thread ends
@@ -94,6 +96,7 @@ impl ClassifyLoop {
             to_publish,
             to_record,
             to_blackbox: None,
+            taps: Vec::new(),
             publish_notify: None,
             record_wake: None,
             classifier,
@@ -208,7 +211,13 @@ impl ClassifyLoop {
             {
                 tx.push(crate::blackbox::DecisionRecord::of(&c));
             }
+            for t in &mut self.taps {
+                t.push(&c, &self.telemetry);
+            }
             n += 1;
+        }
+        for t in &mut self.taps {
+            t.end_batch();
         }
         if n > 0
             && let Some(p) = &self.publish_notify

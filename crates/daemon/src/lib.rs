@@ -47,6 +47,7 @@ pub mod record;
 pub mod rt;
 pub mod rtsetup;
 pub mod sample;
+pub mod tap;
 pub mod telemetry;
 pub mod threads;
 

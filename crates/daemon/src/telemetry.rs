@@ -252,6 +252,10 @@ pub struct PipelineCounters {
     pub publish_ring_drops: AtomicU64,
     /// Samples dropped because the classifier → recorder ring was full.
     pub record_ring_drops: AtomicU64,
+    /// Samples dropped because the classifier → Zenoh bridge tap was full.
+    pub zenoh_ring_drops: AtomicU64,
+    /// Samples dropped because the classifier → Foxglove server tap was full.
+    pub foxglove_ring_drops: AtomicU64,
     /// Samples written to the recording.
     pub recorded: AtomicU64,
     /// Recorder write or flush errors.
@@ -270,6 +274,16 @@ pub struct PipelineCounters {
     pub prior_valid: AtomicU64,
     /// Daemon threads that ended before shutdown (written by whoever watches them).
     pub threads_failed: AtomicU64,
+}
+
+impl PipelineCounters {
+    /// The drop counter of one output tap.
+    pub fn tap_drops(&self, kind: crate::tap::TapKind) -> &AtomicU64 {
+        match kind {
+            crate::tap::TapKind::Zenoh => &self.zenoh_ring_drops,
+            crate::tap::TapKind::Foxglove => &self.foxglove_ring_drops,
+        }
+    }
 }
 
 /// Counters of the flight recorder (`crate::blackbox`), written by its thread only.
@@ -529,6 +543,12 @@ pub struct RingSnapshot {
     pub to_publisher_drops: u64,
     /// Classifier → recorder.
     pub to_recorder_drops: u64,
+    /// Classifier → Zenoh bridge.
+    #[serde(default)]
+    pub to_zenoh_drops: u64,
+    /// Classifier → Foxglove server.
+    #[serde(default)]
+    pub to_foxglove_drops: u64,
 }
 
 /// `classifier` in [`Snapshot`].
@@ -716,6 +736,8 @@ impl Telemetry {
                 fri_to_classifier_drops: g(&f.ring_drops),
                 to_publisher_drops: g(&p.publish_ring_drops),
                 to_recorder_drops: g(&p.record_ring_drops),
+                to_zenoh_drops: g(&p.zenoh_ring_drops),
+                to_foxglove_drops: g(&p.foxglove_ring_drops),
             },
             classifier: ClassifierSnapshot {
                 model_loaded: self.model_loaded,
