@@ -54,6 +54,14 @@ pub enum DaemonError {
     /// The publisher could not start (bind or socket option).
     #[error("{0}")]
     Publish(#[from] PublishError),
+    /// The Zenoh session or one of its declarations could not be made (`[zenoh]`).
+    #[error("zenoh: {what}: {message}")]
+    Zenoh {
+        /// What was being opened or declared (e.g. `session`, a key expression).
+        what: String,
+        /// Zenoh's message.
+        message: String,
+    },
     /// A thread could not be spawned.
     #[error("cannot start thread {name}: {source}")]
     Spawn {

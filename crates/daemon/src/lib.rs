@@ -40,6 +40,8 @@ pub mod classify;
 pub mod clock;
 pub mod config;
 mod error;
+#[cfg(feature = "zenoh")]
+pub mod fleet;
 pub mod health;
 pub mod load;
 pub mod publish;
@@ -225,6 +227,7 @@ impl Daemon {
         } else {
             (None, None, None)
         };
+        let zenoh_tap = zenoh_tap(&cfg, &phases, model.as_ref(), &telemetry, &mut threads)?;
         let publisher = spawn_publisher(&cfg, &phases, rings.publish.1, &telemetry)?;
         let publish_addr = publisher.local_addr();
         let mut classify_loop = classify::ClassifyLoop::new(
@@ -237,6 +240,7 @@ impl Daemon {
             Arc::clone(&telemetry),
         );
         classify_loop.to_blackbox = decision_tap;
+        classify_loop.taps.extend(zenoh_tap);
         let classify = spawn_classifier(
             &mut threads,
             classify_loop,
@@ -331,6 +335,64 @@ fn spawn_blackbox(
     .map_err(spawn_err(name))?;
     threads.watch(name, false, h);
     Ok(outcome)
+}
+
+/// The Zenoh bridge when `[zenoh] enabled`: session opened and declared, thread started.
+#[cfg(feature = "zenoh")]
+fn zenoh_tap(
+    cfg: &Config,
+    phases: &[String],
+    model: Option<&LoadedModel>,
+    telemetry: &Arc<Telemetry>,
+    threads: &mut Threads,
+) -> Result<Option<tap::OutputTap>, DaemonError> {
+    if !cfg.zenoh.enabled {
+        return Ok(None);
+    }
+    let bridge = fleet::open(
+        &cfg.zenoh,
+        phases,
+        model.map(|m| m.json.as_str()),
+        cfg.to_toml(),
+        Arc::clone(telemetry),
+    )?;
+    let _ = telemetry
+        .fleet
+        .set((cfg.zenoh.robot.clone(), bridge.zid(), bridge.counters()));
+    Ok(Some(spawn_fleet(threads, bridge, cfg.zenoh.ring_capacity)?))
+}
+
+/// Without the `zenoh` feature, `[zenoh] enabled = true` is refused at start-up.
+#[cfg(not(feature = "zenoh"))]
+fn zenoh_tap(
+    cfg: &Config,
+    _phases: &[String],
+    _model: Option<&LoadedModel>,
+    _telemetry: &Arc<Telemetry>,
+    _threads: &mut Threads,
+) -> Result<Option<tap::OutputTap>, DaemonError> {
+    if cfg.zenoh.enabled {
+        return Err(DaemonError::Zenoh {
+            what: "zenoh.enabled".to_owned(),
+            message: "this build of contactd-daemon has no `zenoh` feature".to_owned(),
+        });
+    }
+    Ok(None)
+}
+
+/// The Zenoh bridge thread, fed by its own tap; the classifier wakes it by unparking.
+#[cfg(feature = "zenoh")]
+fn spawn_fleet(
+    threads: &mut Threads,
+    bridge: fleet::FleetBridge,
+    capacity: usize,
+) -> Result<tap::OutputTap, DaemonError> {
+    let name = "contactd-zenoh";
+    let (tx, rx) = tap::tap(tap::TapKind::Zenoh, capacity);
+    let h = spawn_named(name, move || bridge.run(rx)).map_err(spawn_err(name))?;
+    let t = h.thread().clone();
+    threads.watch(name, false, h);
+    Ok(tx.with_wake(Box::new(move || t.unpark())))
 }
 
 /// The publisher (its own tokio thread, started by [`Publisher::spawn`]).

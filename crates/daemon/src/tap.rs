@@ -25,6 +25,16 @@ pub enum TapKind {
     Foxglove,
 }
 
+impl crate::telemetry::PipelineCounters {
+    /// The drop counter of one output tap (here, so telemetry need not know the taps).
+    pub fn tap_drops(&self, kind: TapKind) -> &std::sync::atomic::AtomicU64 {
+        match kind {
+            TapKind::Zenoh => &self.zenoh_ring_drops,
+            TapKind::Foxglove => &self.foxglove_ring_drops,
+        }
+    }
+}
+
 /// How the classifier wakes a tap's consumer (called after a batch, only while listening).
 pub type Wake = Box<dyn Fn() + Send>;
 
@@ -136,15 +146,11 @@ impl TapReceiver {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests_support {
     use super::*;
-    use std::sync::atomic::AtomicU64;
 
-    fn telemetry() -> Telemetry {
-        Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false, false)
-    }
-
-    fn sample(seq: u64) -> ClassifiedSample {
+    /// A plain classified sample numbered `seq`.
+    pub(crate) fn sample(seq: u64) -> ClassifiedSample {
         let s = crate::sample::WrenchSample {
             fri_seq: 0,
             fri_timestamp: 0.0,
@@ -166,6 +172,17 @@ mod tests {
             prior: None,
             classified_mono_ns: 0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicU64;
+    use tests_support::sample;
+
+    fn telemetry() -> Telemetry {
+        Telemetry::new([""; crate::telemetry::REJECT_SLOTS], false, false)
     }
 
     #[test]

@@ -276,14 +276,47 @@ pub struct PipelineCounters {
     pub threads_failed: AtomicU64,
 }
 
-impl PipelineCounters {
-    /// The drop counter of one output tap.
-    pub fn tap_drops(&self, kind: crate::tap::TapKind) -> &AtomicU64 {
-        match kind {
-            crate::tap::TapKind::Zenoh => &self.zenoh_ring_drops,
-            crate::tap::TapKind::Foxglove => &self.foxglove_ring_drops,
-        }
-    }
+/// The Zenoh bridge's counters (`crate::fleet`, written by its thread and Zenoh's callbacks;
+/// `zenoh` in the status snapshot).
+#[derive(Debug, Default)]
+pub struct FleetCounters {
+    /// Samples popped from the tap.
+    pub samples: AtomicU64,
+    /// Puts on `state` (after decimation).
+    pub state_puts: AtomicU64,
+    /// Puts on `wrench`.
+    pub wrench_puts: AtomicU64,
+    /// Puts on `health`.
+    pub health_puts: AtomicU64,
+    /// ROS 2 messages put (both topics).
+    pub ros2_puts: AtomicU64,
+    /// Puts Zenoh refused (each logged at most once a second).
+    pub put_errors: AtomicU64,
+    /// Queries answered.
+    pub queries: AtomicU64,
+}
+
+/// `zenoh` in the status snapshot.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetSnapshot {
+    /// The robot chunk of the fleet keys.
+    pub robot: String,
+    /// This session's Zenoh id (hex).
+    pub zid: String,
+    /// [`FleetCounters`], as numbers.
+    pub samples: u64,
+    /// Puts on `state`.
+    pub state_puts: u64,
+    /// Puts on `wrench`.
+    pub wrench_puts: u64,
+    /// Puts on `health`.
+    pub health_puts: u64,
+    /// ROS 2 messages put.
+    pub ros2_puts: u64,
+    /// Puts refused.
+    pub put_errors: u64,
+    /// Queries answered.
+    pub queries: u64,
 }
 
 /// Counters of the flight recorder (`crate::blackbox`), written by its thread only.
@@ -426,6 +459,8 @@ pub struct Telemetry {
     started_mono_ns: u64,
     /// Set when the flight recorder thread runs.
     pub blackbox_enabled: AtomicBool,
+    /// The Zenoh bridge's identity and counters, set once when it runs.
+    pub fleet: std::sync::OnceLock<(String, String, Arc<FleetCounters>)>,
     model_loaded: bool,
     prior_loaded: bool,
 }
@@ -466,6 +501,9 @@ pub struct Snapshot {
     /// The flight recorder.
     #[serde(default)]
     pub blackbox: BlackboxSnapshot,
+    /// The Zenoh bridge; absent when `[zenoh]` is off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<FleetSnapshot>,
     /// Daemon threads that ended before shutdown (0 in a healthy daemon).
     #[serde(default)]
     pub threads_failed: u64,
@@ -640,6 +678,7 @@ impl Telemetry {
             reject_names,
             started_mono_ns: crate::clock::mono_ns(),
             blackbox_enabled: AtomicBool::new(false),
+            fleet: std::sync::OnceLock::new(),
             model_loaded,
             prior_loaded,
         }
@@ -783,6 +822,17 @@ impl Telemetry {
             },
             threads_failed: g(&p.threads_failed),
             health: self.health(),
+            zenoh: self.fleet.get().map(|(robot, zid, c)| FleetSnapshot {
+                robot: robot.clone(),
+                zid: zid.clone(),
+                samples: g(&c.samples),
+                state_puts: g(&c.state_puts),
+                wrench_puts: g(&c.wrench_puts),
+                health_puts: g(&c.health_puts),
+                ros2_puts: g(&c.ros2_puts),
+                put_errors: g(&c.put_errors),
+                queries: g(&c.queries),
+            }),
             publisher: None,
         }
     }

@@ -8,7 +8,8 @@
 //! classifier model and the bundled behaviour prior over a bundled run, through contact, with a
 //! gap, an invalid wrench, a lost marker and a controller restart, pushing to both rings.
 //!
-//! Both run with the flight recorder armed (its rings filled by the loops under test).
+//! Both run with the flight recorder armed (its rings filled by the loops under test); the
+//! classifier also feeds the Zenoh and Foxglove output taps, listening.
 //!
 //! Counts are per thread (both tests may run at once in this binary).
 // Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
@@ -25,6 +26,7 @@ use contactd_daemon::blackbox::{CycleTap, DecisionTap};
 use contactd_daemon::clock::SystemClock;
 use contactd_daemon::rt::{RtLoop, RtParts, reject_names};
 use contactd_daemon::sample::flags;
+use contactd_daemon::tap::{TapKind, tap};
 use contactd_daemon::telemetry::{Telemetry, latency_exchange};
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
@@ -252,6 +254,18 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
     l.prior = Some(prior.live);
     let (btx, brx) = rtrb::RingBuffer::new(8192);
     l.to_blackbox = Some(DecisionTap::new(btx));
+    // The Zenoh and Foxglove taps, listening (so every batch also wakes their consumers).
+    let wakes = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let mut tap_rx = Vec::new();
+    for kind in [TapKind::Zenoh, TapKind::Foxglove] {
+        let (t, r) = tap(kind, 8192);
+        let w = Arc::clone(&wakes);
+        r.set_listening(true);
+        l.taps.push(t.with_wake(Box::new(move || {
+            w.fetch_add(1, Ordering::Relaxed);
+        })));
+        tap_rx.push(r);
+    }
     // Warm-up (not counted): the first 200 samples, before contact.
     for s in &samples[..200] {
         tx.push(*s).unwrap();
@@ -277,6 +291,13 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
     }
     assert_eq!(out.len(), n);
     assert_eq!(rrx.slots(), n, "the recorder ring got every sample too");
+    for r in &tap_rx {
+        assert_eq!(r.rx.slots(), n, "each output tap got every sample too");
+    }
+    assert!(
+        wakes.load(Ordering::Relaxed) > 0,
+        "listening taps were woken"
+    );
     assert_eq!(
         brx.slots(),
         n - 1,

@@ -8,6 +8,7 @@ pub mod doctor;
 pub mod eval;
 pub mod export;
 pub mod fit;
+pub mod fleet_demo;
 pub mod import;
 pub mod plot;
 pub mod prior;
@@ -37,6 +38,8 @@ pub enum Command {
     Run(run::Args),
     /// Subscribe to a running daemon and print its decisions.
     Watch(watch::Args),
+    /// N emulated robots and N daemons on Zenoh, one fleet consumer: live phases and figures.
+    FleetDemo(fleet_demo::Args),
     /// Fit one mixture per phase for a sweep of M (the benchmark against scikit-learn).
     Fit(fit::Args),
     /// Train a contact-state model (DSM selection by cross-validation).
@@ -65,6 +68,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(a) => demo::run(a),
         Command::Run(a) => run::run(a),
         Command::Watch(a) => watch::run(a),
+        Command::FleetDemo(a) => fleet_demo::run(a),
         Command::Fit(a) => fit::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),

@@ -14,6 +14,7 @@
 pub mod blackbox;
 mod error;
 pub mod publish;
+pub mod zenoh;
 
 use std::net::SocketAddr;
 
@@ -27,6 +28,7 @@ pub use blackbox::{BlackboxConfig, RawBlackbox, TriggerKind};
 pub use error::ConfigError;
 use error::invalid;
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
+pub use zenoh::{RawZenoh, ZenohConfig};
 
 // ---------------------------------------------------------------------------------------------
 // Raw (serde) shapes: exactly the file's keys.
@@ -61,6 +63,9 @@ pub struct RawConfig {
     /// `[blackbox]`.
     #[serde(default)]
     pub blackbox: RawBlackbox,
+    /// `[zenoh]`.
+    #[serde(default)]
+    pub zenoh: RawZenoh,
 }
 
 /// `[fri]` as written.
@@ -307,6 +312,7 @@ pub struct Config {
     pub(crate) record: RecordConfig,
     pub(crate) telemetry: TelemetryConfig,
     pub(crate) blackbox: BlackboxConfig,
+    pub(crate) zenoh: ZenohConfig,
 }
 
 impl Config {
@@ -337,6 +343,10 @@ impl Config {
     /// `[blackbox]`.
     pub fn blackbox(&self) -> &BlackboxConfig {
         &self.blackbox
+    }
+    /// `[zenoh]`.
+    pub fn zenoh(&self) -> &ZenohConfig {
+        &self.zenoh
     }
     /// `[telemetry]`.
     pub fn telemetry(&self) -> &TelemetryConfig {
@@ -514,6 +524,7 @@ impl Config {
                 ),
             },
             blackbox: self.blackbox.to_raw(),
+            zenoh: self.zenoh.to_raw(),
         }
     }
 
@@ -774,6 +785,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
 
     let publish = raw.publish.validate()?;
     let blackbox = raw.blackbox.validate()?;
+    let zenoh = raw.zenoh.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -817,6 +829,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
         blackbox,
+        zenoh,
     })
 }
 
