@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 venv=.venv
-if ! "$venv/bin/python" -c 'import mcap, mcap_ros2, jsonschema, sklearn, rosbags' 2>/dev/null; then
+if ! "$venv/bin/python" -c 'import mcap, mcap_ros2, jsonschema, sklearn, rosbags, zenoh' 2>/dev/null; then
     echo "== creating $venv for the Python MCAP check"
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check -r tests/python/requirements.txt
