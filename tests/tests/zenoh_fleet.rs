@@ -4,6 +4,10 @@
 //! the UDP subscriber protocol delivered, sample for sample. Also: queryables (latest state,
 //! model card, config), liveliness (each robot comes and goes), and a consumer that connects
 //! and never reads costs the FRI loop nothing.
+//!
+//! ROS 2 without a ROS install: `tests/python/ros2_zenoh.py` subscribes to the topics by
+//! rmw_zenoh's key expressions, decodes the CDR with PyPI `rosbags` and reads the rmw_zenoh
+//! attachment and liveliness graph; the test compares it with the UDP stream.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
@@ -45,10 +49,14 @@ struct Consumer {
 
 impl Consumer {
     fn start(endpoint: &str) -> Consumer {
-        let script = workspace_root().join("tests/python/zenoh_fleet.py");
+        Consumer::start_script("zenoh_fleet.py", &["--connect", endpoint])
+    }
+
+    fn start_script(script: &str, args: &[&str]) -> Consumer {
+        let script = workspace_root().join("tests/python").join(script);
         let mut child = Command::new(python())
             .arg(script)
-            .args(["--connect", endpoint])
+            .args(args)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -310,4 +318,127 @@ fn a_zenoh_consumer_that_never_reads_costs_the_fri_loop_nothing() {
     assert_eq!(snap.rings.to_publisher_drops, 0);
     let z = snap.zenoh.as_ref().expect("zenoh in the snapshot");
     assert!(z.samples >= N as u64, "{z:?}");
+}
+
+#[test]
+fn a_ros2_consumer_on_rmw_zenoh_keys_decodes_wrench_and_contact_state() {
+    let (_, model_path) = test_model();
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut raw = loopback_raw(Some(model_path), None);
+    ride_out_host_stalls(&mut raw);
+    raw.zenoh.enabled = Some(true);
+    raw.zenoh.robot = Some("lwr-r".to_owned());
+    raw.zenoh.scouting = Some(false);
+    raw.zenoh.listen = Some(vec![endpoint.clone()]);
+    raw.zenoh.ros2_domain_id = Some(7);
+    let handle = Daemon::start(valid(raw)).expect("daemon with [zenoh] ros2");
+    let msg = workspace_root().join("ros2/contactd_msgs/msg/ContactState.msg");
+    let mut ros = Consumer::start_script(
+        "ros2_zenoh.py",
+        &[
+            "--connect",
+            &endpoint,
+            "--domain",
+            "7",
+            // The default namespace: "/" + the robot name with '-' as '_'.
+            "--namespace",
+            "/lwr_r",
+            "--msg",
+            msg.to_str().unwrap(),
+        ],
+    );
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let mut sub = subscribe(&handle);
+    let run = first_samples(&bundled_run("shore6", 5), N);
+    let em = Emulator::new(mon_replay(), run)
+        .unwrap()
+        .spawn(handle.fri_addr(), std::time::Duration::from_secs(120))
+        .unwrap();
+    let udp: Vec<_> = collect_until(&mut sub, std::time::Duration::from_millis(500), || {
+        em.is_finished()
+    })
+    .into_iter()
+    .filter(|s| s.flags & flags::CONTROLLER_LOST == 0)
+    .collect();
+    let report = em.join().unwrap();
+    assert_eq!(report.answered, report.sent, "{}", report.summary());
+    let graph = ros.send("graph");
+    let result = ros.send("stop");
+    let _ = handle.shutdown();
+    let got = &result["result"];
+    assert_eq!(
+        got["errors"].as_array().unwrap().len(),
+        0,
+        "{}",
+        got["errors"]
+    );
+
+    // The data keys carry the type hashes docs/ros2.md gives (WrenchStamped's checked against
+    // ROS 2's published one in contactd-ros2).
+    let wrench = got["wrench"].as_array().unwrap();
+    let states = got["contact_state"].as_array().unwrap();
+    assert_eq!(wrench.len(), udp.len(), "one WrenchStamped per sample");
+    assert_eq!(states.len(), udp.len(), "one ContactState per sample");
+    assert_eq!(
+        wrench[0]["key"],
+        format!(
+            "7/lwr_r/wrench/geometry_msgs::msg::dds_::WrenchStamped_/{}",
+            contactd_ros2::rmw::WRENCH_STAMPED.hash
+        )
+    );
+    assert_eq!(
+        states[0]["key"],
+        format!(
+            "7/lwr_r/contact_state/contactd_msgs::msg::dds_::ContactState_/{}",
+            contactd_ros2::rmw::CONTACT_STATE.hash
+        )
+    );
+    for (topic, list) in [("wrench", wrench), ("contact_state", states)] {
+        // rmw_zenoh's attachment: sequence numbers 1, 2, 3, ... and one GID per publisher.
+        for (i, m) in list.iter().enumerate() {
+            assert_eq!(m["att"]["seq"].as_u64(), Some(i as u64 + 1), "{topic} #{i}");
+            assert_eq!(m["att"]["gid"], list[0]["att"]["gid"], "{topic} #{i}");
+        }
+    }
+    assert_ne!(wrench[0]["att"]["gid"], states[0]["att"]["gid"]);
+    for (i, s) in udp.iter().enumerate() {
+        let w = &wrench[i]["msg"];
+        assert_eq!(w["stamp_ns"].as_u64(), Some(s.recv_realtime_ns), "#{i}");
+        assert_eq!(w["frame_id"], "lwr-r");
+        let c = &states[i]["msg"];
+        assert_eq!(c["seq"].as_u64(), Some(s.seq), "#{i}");
+        assert_eq!(c["fri_seq"].as_u64(), Some(u64::from(s.fri_seq)));
+        assert_eq!(c["decision"].as_u64(), Some(u64::from(s.decision)));
+        assert_eq!(
+            c["decision_filtered"].as_u64(),
+            Some(u64::from(s.decision_filtered))
+        );
+        assert_eq!(c["phases"].as_array().unwrap().len(), 5);
+        let phase = &c["phases"][usize::from(s.decision_filtered)];
+        assert_eq!(&c["phase_filtered"], phase, "#{i}");
+        assert_eq!(
+            c["force"], w["force"],
+            "#{i}: the same wrench in both messages"
+        );
+    }
+
+    // rmw_zenoh's graph: the node and both publishers, with their types and hashes.
+    let tokens: Vec<&str> = graph["graph"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    let node: Vec<_> = tokens.iter().filter(|t| t.contains("/NN/")).collect();
+    assert_eq!(node.len(), 1, "{tokens:?}");
+    assert!(node[0].ends_with("/NN/%/%lwr_r/contactd"), "{node:?}");
+    let pubs: Vec<_> = tokens.iter().filter(|t| t.contains("/MP/")).collect();
+    assert_eq!(pubs.len(), 2, "{tokens:?}");
+    assert!(pubs.iter().any(|t| t.contains(
+        "/MP/%/%lwr_r/contactd/%lwr_r%wrench/geometry_msgs::msg::dds_::WrenchStamped_/"
+    )));
+    assert!(pubs.iter().any(|t| t.contains(
+        "/MP/%/%lwr_r/contactd/%lwr_r%contact_state/contactd_msgs::msg::dds_::ContactState_/"
+    )));
 }
