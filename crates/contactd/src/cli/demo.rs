@@ -55,6 +55,10 @@ pub struct Args {
     /// Print only the summary.
     #[arg(long)]
     pub quiet: bool,
+    /// Also publish on Zenoh (the fleet key space `contactd/demo/…` and the ROS 2 topics
+    /// `/demo/wrench`, `/demo/contact_state`), listening on this endpoint.
+    #[arg(long, value_name = "ENDPOINT", num_args = 0..=1, default_missing_value = "tcp/127.0.0.1:7447")]
+    pub zenoh: Option<String>,
 }
 
 /// Candidate roots for bundled files: the current dir, then the source workspace.
@@ -216,6 +220,13 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     }
     raw.record.path = Some(args.record.clone());
     raw.telemetry.status_interval_s = Some(0.0);
+    if let Some(ep) = &args.zenoh {
+        raw.zenoh.enabled = Some(true);
+        raw.zenoh.robot = Some("demo".to_owned());
+        raw.zenoh.listen = Some(vec![ep.clone()]);
+        // A demo stays on this host: no multicast announcements on the LAN.
+        raw.zenoh.scouting = Some(false);
+    }
     let cfg = Config::from_raw(raw)?;
     let handle = Daemon::start(cfg)?;
     let phases = handle.phases().to_vec();
@@ -256,6 +267,13 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
                 .as_ref()
                 .map_or_else(|| "none".to_owned(), |p| p.display().to_string())
         )?;
+        if let Some(ep) = &args.zenoh {
+            writeln!(
+                out,
+                "zenoh: contactd/demo/{{state,wrench,health}} and ROS 2 /demo/wrench, /demo/contact_state on {ep} \
+                 (e.g. connect a Zenoh client there and subscribe to contactd/*/state; docs/zenoh.md)"
+            )?;
+        }
         writeln!(
             out,
             "{:>7}  {:<10} {:<10} {:<10} {:>6}  {:>7} {:>7} {:>7}",
