@@ -25,6 +25,8 @@ fn demo_replays_classifies_records_and_summarises() {
         rate: 10.0,
         record: rec.clone(),
         quiet: true,
+        // `--zenoh` on an ephemeral loopback port: the demo runs the same with the bridge on.
+        zenoh: Some("tcp/127.0.0.1:0".into()),
     })
     .expect("demo");
     // Timing is judged in krc_judgement.rs; on a busy machine the emulator may skip ticks or
@@ -73,6 +75,7 @@ fn demo_refuses_a_bad_rate_and_a_missing_run() {
         rate,
         record: dir.path().join("x.mcap"),
         quiet: true,
+        zenoh: None,
     };
     let e = run(args(0.0, None)).unwrap_err().to_string();
     assert!(e.contains("--rate"), "{e}");
