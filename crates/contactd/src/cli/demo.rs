@@ -177,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Runs the demo and returns what it measured.
 pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
-    super::terminal::init_tracing_with_default("warn");
+    super::terminal::init_tracing_with_default("warn,zenoh=error");
     if !(args.rate.is_finite() && (0.1..=100.0).contains(&args.rate)) {
         bail!("--rate {}: expected a speed factor in 0.1..=100", args.rate);
     }

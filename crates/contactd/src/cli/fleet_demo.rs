@@ -543,6 +543,6 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
 
 /// Runs `contactd fleet-demo`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    super::terminal::init_tracing_with_default("warn");
+    super::terminal::init_tracing_with_default("warn,zenoh=error");
     run_fleet(&args).map(|_| ())
 }

@@ -84,6 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&dump))
         .context("installing the handler for SIGUSR1")?;
     let require_rt = cfg.rt().require;
+    let zenoh = cfg.zenoh().clone();
     let mut handle = Daemon::start(cfg)?;
     if let Err(e) = report_rt(&handle, require_rt) {
         handle.shutdown();
@@ -94,6 +95,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         publish = %handle.publish_addr(),
         "contactd running; SIGINT or SIGTERM to stop, SIGUSR1 for a flight-recorder dump"
     );
+    if let Some(z) = handle.telemetry().snapshot().zenoh {
+        tracing::info!(
+            robot = %z.robot,
+            zid = %z.zid,
+            listen = ?zenoh.listen,
+            connect = ?zenoh.connect,
+            ros2 = zenoh.ros2.then_some(zenoh.ros2_namespace.as_str()),
+            "zenoh: publishing contactd/{}/{{state,wrench,health}} (docs/zenoh.md)",
+            z.robot
+        );
+    }
     while !shutdown.load(Ordering::Relaxed) && !handle.is_failed() {
         if dump.swap(false, Ordering::Relaxed) {
             handle.request_dump();
