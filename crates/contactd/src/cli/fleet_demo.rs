@@ -490,7 +490,8 @@ fn drive(
         }
         let cfg = contactd_emulator::EmulatorConfig {
             period_ms,
-            speed: f64::from(1000 / period_ms) / rate,
+            // True rate: datagrams every T, each claiming T (the run is resampled to it).
+            speed: 1.0,
             ..contactd_emulator::EmulatorConfig::default()
         };
         let budget = Duration::from_secs_f64(args.seconds * 3.0 + 30.0);
