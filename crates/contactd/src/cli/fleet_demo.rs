@@ -69,7 +69,10 @@ pub struct RobotFigures {
     pub robot: String,
     /// Measurements the emulator sent.
     pub sent: u64,
-    /// Measurements answered (each one is a classified sample: what was produced).
+    /// Measurements the emulator saw answered.
+    pub answered: u64,
+    /// Measurements the daemon accepted (`fri.accepted` of its status query): each one is a
+    /// classified sample, what both paths should deliver.
     pub produced: u64,
     /// On Zenoh.
     pub zenoh: PathFigures,
@@ -355,7 +358,7 @@ pub fn run_fleet(args: &Args) -> anyhow::Result<FleetFigures> {
     for r in &robots {
         subs.push(subscribe_retrying(r.publish)?);
     }
-    let (reports, udp, cpu0, cpu1) = std::thread::scope(|sc| -> anyhow::Result<_> {
+    let (reports, udp, cpu0, cpu1, accepted) = std::thread::scope(|sc| -> anyhow::Result<_> {
         let stop = &stop;
         let udp_threads: Vec<_> = subs
             .into_iter()
@@ -382,8 +385,8 @@ pub fn run_fleet(args: &Args) -> anyhow::Result<FleetFigures> {
             .into_iter()
             .map(|t| t.join().unwrap_or_else(|_| PathTally::new()))
             .collect();
-        let (reports, cpu0, cpu1) = result?;
-        Ok((reports, udp, cpu0, cpu1))
+        let (reports, cpu0, cpu1, accepted) = result?;
+        Ok((reports, udp, cpu0, cpu1, accepted))
     })?;
     drop(_sub);
     let _ = session.close().wait();
@@ -399,7 +402,8 @@ pub fn run_fleet(args: &Args) -> anyhow::Result<FleetFigures> {
         per_robot.push(RobotFigures {
             robot: name.clone(),
             sent: reports[i].sent,
-            produced: reports[i].answered,
+            answered: reports[i].answered,
+            produced: accepted[i],
             zenoh: zt.figures(),
             udp: udp[i].figures(),
             daemon_cpu_s: cpu1[i] - cpu0[i],
@@ -453,7 +457,7 @@ pub fn run_fleet(args: &Args) -> anyhow::Result<FleetFigures> {
     Ok(figures)
 }
 
-type Driven = (Vec<contactd_emulator::Report>, Vec<f64>, Vec<f64>);
+type Driven = (Vec<contactd_emulator::Report>, Vec<f64>, Vec<f64>, Vec<u64>);
 
 /// Replays a bundled run into every daemon and prints the fleet's live phases until every
 /// emulator is done; returns the reports and each daemon's CPU seconds before and after.
@@ -529,7 +533,13 @@ fn drive(
         .map(|e| e.join())
         .collect::<Result<_, _>>()?;
     let cpu1: Vec<f64> = robots.iter().map(|r| cpu_seconds(r.child.id())).collect();
-    Ok((reports, cpu0, cpu1))
+    let mut accepted = Vec::new();
+    for r in robots {
+        let st = contactd_subscriber::client::status(r.publish)
+            .with_context(|| format!("status query of {}", r.name))?;
+        accepted.push(st["fri"]["accepted"].as_u64().unwrap_or(0));
+    }
+    Ok((reports, cpu0, cpu1, accepted))
 }
 
 fn tempfile_dir() -> anyhow::Result<PathBuf> {
