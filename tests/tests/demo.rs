@@ -32,10 +32,13 @@ fn demo_replays_classifies_records_and_summarises() {
     // Timing is judged in krc_judgement.rs; on a busy machine the emulator may skip ticks or
     // the kernel drop a datagram, so the counts are checked against what the daemon accepted.
     assert!(out.sent > 0 && out.accepted > 0 && out.accepted <= out.sent);
+    // Every measurement plus the final lost marker, and one more marker per host stall that
+    // outlasted the watchdog (this VM's host takes a vCPU away for up to ~100 ms at times).
+    assert!(out.lost_markers >= 1, "the final lost marker");
     assert_eq!(
         out.received,
-        out.accepted + 1,
-        "every measurement plus the final lost marker"
+        out.accepted + out.lost_markers,
+        "every measurement plus the lost markers"
     );
     assert!(out.csr.0.is_finite() && out.csr.1.is_finite());
     let (path, recorded) = out.recording.expect("recording");

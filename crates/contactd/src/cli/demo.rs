@@ -158,6 +158,9 @@ pub struct DemoOutcome {
     pub accepted: u64,
     /// Samples the subscriber received (measurements and markers).
     pub received: u64,
+    /// Of those, lost-controller markers: one when the emulator closes, one more for each time
+    /// a host stall outlasted the watchdog (the controller was lost, then taken up again).
+    pub lost_markers: u64,
     /// CSR (raw, filtered) over the labelled samples received.
     pub csr: (f64, f64),
     /// The prior that was loaded, if any.
@@ -440,6 +443,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         answered: report.answered,
         accepted: summary.snapshot.fri.accepted,
         received: tally.samples,
+        lost_markers: tally.lost_markers,
         csr: (raw, fil),
         prior: prior_path,
         prior_valid: deviations.len() as u64,
