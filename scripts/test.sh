@@ -12,5 +12,12 @@ if ! "$venv/bin/python" -c 'import mcap, mcap_ros2, jsonschema, sklearn' 2>/dev/
 fi
 export CONTACTD_PYTHON="$PWD/$venv/bin/python"
 
+# tests/tests/foxglove_live.rs checks the Foxglove server with an independent client, the npm
+# package @foxglove/ws-protocol (pinned in tests/node/package-lock.json); node 20 runs it.
+if [ ! -d tests/node/node_modules/@foxglove/ws-protocol ] || [ ! -d tests/node/node_modules/ws ]; then
+    echo "== npm ci in tests/node for the Foxglove client test"
+    (cd tests/node && npm ci --no-audit --no-fund --silent)
+fi
+
 echo "== cargo test --workspace"
 cargo test --workspace

@@ -54,6 +54,9 @@ pub enum DaemonError {
     /// The publisher could not start (bind or socket option).
     #[error("{0}")]
     Publish(#[from] PublishError),
+    /// The Foxglove WebSocket server could not start (`[foxglove]`).
+    #[error("{0}")]
+    Foxglove(#[from] crate::foxglove::FoxgloveError),
     /// A thread could not be spawned.
     #[error("cannot start thread {name}: {source}")]
     Spawn {

@@ -40,6 +40,7 @@ pub mod classify;
 pub mod clock;
 pub mod config;
 mod error;
+pub mod foxglove;
 pub mod health;
 pub mod load;
 pub mod publish;
@@ -114,6 +115,7 @@ pub struct DaemonHandle {
     dump_requests: Arc<AtomicU64>,
     publisher: Option<PublisherHandle>,
     publisher_reported: bool,
+    foxglove: Option<foxglove::FoxgloveHandle>,
     phases: Vec<String>,
 }
 
@@ -237,6 +239,19 @@ impl Daemon {
             Arc::clone(&telemetry),
         );
         classify_loop.to_blackbox = decision_tap;
+        let (foxglove, foxglove_health) = if cfg.foxglove.enabled {
+            let f = foxglove::spawn(
+                &cfg.foxglove,
+                phases.clone(),
+                prior.is_some(),
+                cfg.rt.ring_capacity,
+            )?;
+            threads.watch("contactd-foxglove", false, f.thread);
+            classify_loop.taps.push(f.tap);
+            (Some(f.handle), Some(f.health))
+        } else {
+            (None, None)
+        };
         let classify = spawn_classifier(
             &mut threads,
             classify_loop,
@@ -249,6 +264,7 @@ impl Daemon {
             Arc::clone(&telemetry),
             publisher.stats_reader(),
             publisher.health_sender(),
+            foxglove_health,
             rings.latency.1,
             Arc::clone(&stop_telemetry),
             cfg.telemetry.status_interval,
@@ -279,6 +295,7 @@ impl Daemon {
             dump_requests,
             publisher: Some(publisher),
             publisher_reported: false,
+            foxglove,
             phases,
         })
     }
@@ -423,6 +440,7 @@ fn spawn_telemetry(
     t: Arc<Telemetry>,
     publisher: publish::StatsReader,
     health_out: publish::HealthSender,
+    foxglove_health: Option<foxglove::FoxgloveHealth>,
     mut drain: LatencyDrain,
     stop: Arc<AtomicBool>,
     status_interval: Option<Duration>,
@@ -444,6 +462,9 @@ fn spawn_telemetry(
                 window.reset();
                 t.set_health(h);
                 health_out.send(h);
+                if let Some(f) = &foxglove_health {
+                    f.send(h);
+                }
             }
             other.tick(&t, clock::mono_ns());
             if let Some(iv) = status_interval {
@@ -516,6 +537,18 @@ impl DaemonHandle {
     /// The publisher's control address.
     pub fn publish_addr(&self) -> SocketAddr {
         self.publish_addr
+    }
+
+    /// The Foxglove WebSocket server's address (`None` with `foxglove.enabled = false`).
+    pub fn foxglove_addr(&self) -> Option<SocketAddr> {
+        self.foxglove
+            .as_ref()
+            .map(foxglove::FoxgloveHandle::local_addr)
+    }
+
+    /// The Foxglove server's figures (`None` when it is off).
+    pub fn foxglove_stats(&self) -> Option<foxglove::FoxgloveStats> {
+        self.foxglove.as_ref().map(foxglove::FoxgloveHandle::stats)
     }
 
     /// What the FRI thread's real-time setup asked for and got, waiting up to `timeout` for

@@ -8,7 +8,8 @@
 //! classifier model and the bundled behaviour prior over a bundled run, through contact, with a
 //! gap, an invalid wrench, a lost marker and a controller restart, pushing to both rings.
 //!
-//! Both run with the flight recorder armed (its rings filled by the loops under test).
+//! Both run with the flight recorder armed (its rings filled by the loops under test); the
+//! classifier also feeds a running Foxglove server through its output tap (`[foxglove]` on).
 //!
 //! Counts are per thread (both tests may run at once in this binary).
 // Tests and benchmarks drive real threads and real time; clippy.toml's rules are for the
@@ -252,6 +253,18 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
     l.prior = Some(prior.live);
     let (btx, brx) = rtrb::RingBuffer::new(8192);
     l.to_blackbox = Some(DecisionTap::new(btx));
+    let fox = contactd_daemon::foxglove::spawn(
+        &contactd_daemon::config::FoxgloveConfig {
+            enabled: true,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            ..Default::default()
+        },
+        model.phases().to_vec(),
+        true,
+        8192,
+    )
+    .unwrap();
+    l.taps.push(fox.tap);
     // Warm-up (not counted): the first 200 samples, before contact.
     for s in &samples[..200] {
         tx.push(*s).unwrap();
@@ -298,4 +311,13 @@ fn classify_loop_with_classifier_and_prior_does_not_allocate() {
         "a restart starts a new contact"
     );
     assert!(out.iter().filter(|c| c.output.valid).count() > 2000);
+    // Dropping the loop hangs up the tap: the Foxglove thread drains and ends.
+    drop(l);
+    fox.thread.join().unwrap().unwrap();
+    let st = fox.handle.stats();
+    assert_eq!(
+        st.samples as usize, n,
+        "the Foxglove server got every sample"
+    );
+    assert_eq!(telemetry.snapshot().rings.to_foxglove_drops, 0);
 }

@@ -55,6 +55,18 @@ pub struct Args {
     /// Print only the summary.
     #[arg(long)]
     pub quiet: bool,
+    /// Also serve the session live to Foxglove (`docs/foxglove.md`): prints the URL to open in
+    /// the Foxglove app (Open connection → Foxglove WebSocket).
+    #[arg(long)]
+    pub foxglove: bool,
+    /// Where the Foxglove server listens (with --foxglove).
+    #[arg(
+        long,
+        value_name = "IP:PORT",
+        default_value = "127.0.0.1:8765",
+        requires = "foxglove"
+    )]
+    pub foxglove_listen: SocketAddr,
 }
 
 /// Candidate roots for bundled files: the current dir, then the source workspace.
@@ -164,6 +176,8 @@ pub struct DemoOutcome {
     pub prior_deviation_median: f64,
     /// The finished recording and its sample count.
     pub recording: Option<(PathBuf, u64)>,
+    /// The Foxglove server's address (with --foxglove).
+    pub foxglove: Option<SocketAddr>,
 }
 
 /// Runs the demo.
@@ -216,8 +230,20 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
     }
     raw.record.path = Some(args.record.clone());
     raw.telemetry.status_interval_s = Some(0.0);
+    if args.foxglove {
+        raw.foxglove.enabled = Some(true);
+        raw.foxglove.listen = Some(args.foxglove_listen.to_string());
+    }
     let cfg = Config::from_raw(raw)?;
     let handle = Daemon::start(cfg)?;
+    let foxglove = handle.foxglove_addr();
+    if let Some(a) = foxglove {
+        // Printed even with --quiet: it is what the user needs to act on.
+        println!(
+            "Foxglove: open ws://{a} (Foxglove app -> Open connection -> Foxglove WebSocket); \
+             layout: docs/foxglove/contactd-layout.json"
+        );
+    }
     let phases = handle.phases().to_vec();
     let publish = handle.publish_addr();
     let opts = SubscribeOptions {
@@ -427,6 +453,7 @@ pub fn run_demo(args: Args) -> anyhow::Result<DemoOutcome> {
         prior_valid: deviations.len() as u64,
         prior_deviation_median: prior_median,
         recording: Some((path, summary.recorded)),
+        foxglove,
     })
 }
 

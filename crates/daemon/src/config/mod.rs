@@ -13,6 +13,7 @@
 
 pub mod blackbox;
 mod error;
+pub mod foxglove;
 pub mod publish;
 
 use std::net::SocketAddr;
@@ -26,6 +27,7 @@ use serde::{Deserialize, Serialize};
 pub use blackbox::{BlackboxConfig, RawBlackbox, TriggerKind};
 pub use error::ConfigError;
 use error::invalid;
+pub use foxglove::{FoxgloveChannel, FoxgloveConfig, RawFoxglove};
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
 
 // ---------------------------------------------------------------------------------------------
@@ -61,6 +63,9 @@ pub struct RawConfig {
     /// `[blackbox]`.
     #[serde(default)]
     pub blackbox: RawBlackbox,
+    /// `[foxglove]`.
+    #[serde(default)]
+    pub foxglove: RawFoxglove,
 }
 
 /// `[fri]` as written.
@@ -307,6 +312,7 @@ pub struct Config {
     pub(crate) record: RecordConfig,
     pub(crate) telemetry: TelemetryConfig,
     pub(crate) blackbox: BlackboxConfig,
+    pub(crate) foxglove: FoxgloveConfig,
 }
 
 impl Config {
@@ -337,6 +343,10 @@ impl Config {
     /// `[blackbox]`.
     pub fn blackbox(&self) -> &BlackboxConfig {
         &self.blackbox
+    }
+    /// `[foxglove]`.
+    pub fn foxglove(&self) -> &FoxgloveConfig {
+        &self.foxglove
     }
     /// `[telemetry]`.
     pub fn telemetry(&self) -> &TelemetryConfig {
@@ -514,6 +524,7 @@ impl Config {
                 ),
             },
             blackbox: self.blackbox.to_raw(),
+            foxglove: self.foxglove.to_raw(),
         }
     }
 
@@ -774,6 +785,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
 
     let publish = raw.publish.validate()?;
     let blackbox = raw.blackbox.validate()?;
+    let foxglove = raw.foxglove.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -817,6 +829,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
         blackbox,
+        foxglove,
     })
 }
 
