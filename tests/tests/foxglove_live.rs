@@ -115,11 +115,14 @@ impl Node {
     }
 }
 
+/// Messages (log time, message) by topic.
+type ByTopic = BTreeMap<String, Vec<(u64, Value)>>;
+
 /// Messages by topic from the client's output file, plus the advertised channels.
-fn read_out(path: &Path) -> (Vec<Value>, BTreeMap<String, Vec<(u64, Value)>>) {
+fn read_out(path: &Path) -> (Vec<Value>, ByTopic) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut adv = Vec::new();
-    let mut by = BTreeMap::<String, Vec<(u64, Value)>>::new();
+    let mut by = ByTopic::new();
     for line in text.lines() {
         let v: Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"));
         if let Some(a) = v.get("advertise") {

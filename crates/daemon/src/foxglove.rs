@@ -575,11 +575,13 @@ mod tests {
     use contactd_fri::wire::{FriQuality, FriState};
 
     fn sample(seq: u64) -> ClassifiedSample {
-        let mut output = contactd_classifier::Output::default();
-        output.n_phases = 2;
-        output.valid = true;
-        output.decision = 1;
-        output.decision_filtered = 0;
+        let mut output = contactd_classifier::Output {
+            n_phases: 2,
+            valid: true,
+            decision: 1,
+            decision_filtered: 0,
+            ..Default::default()
+        };
         output.log_likelihood[..2].copy_from_slice(&[-1.5, -0.25]);
         output.posterior[..2].copy_from_slice(&[0.25, 0.75]);
         output.posterior_filtered[..2].copy_from_slice(&[0.5, 0.5]);

@@ -435,6 +435,7 @@ fn health_input(t: &Telemetry, reply: telemetry::Percentiles) -> health::HealthI
 
 /// The telemetry thread: merges latency histograms, copies the publisher's figures, makes the
 /// link-health record (each tick, see [`health`]), logs the status line.
+#[allow(clippy::too_many_arguments)]
 fn spawn_telemetry(
     threads: &mut Threads,
     t: Arc<Telemetry>,
