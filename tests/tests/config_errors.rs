@@ -27,6 +27,7 @@ fn unknown_keys_are_refused_in_every_section_with_their_position() {
         ("[telemetry]\ninterval = 1\n", "interval", 2),
         ("[publish]\nmax_subscriber = 3\n", "max_subscriber", 2),
         ("[fri]\n[gui]\n", "gui", 2),
+        ("[foxglove]\nport = 8765\n", "port", 2),
     ] {
         let msg = err(text);
         assert!(msg.contains(key), "{msg}");
@@ -46,6 +47,18 @@ fn bad_values_name_the_key_the_value_and_the_range() {
             &["fri.truth_phase_slot", "17", "1..=16"],
         ),
         ("[fri]\ndscp = 64\n", &["fri.dscp", "64", "0..=63"]),
+        (
+            "[foxglove]\ndecimation = 0\n",
+            &["foxglove.decimation", "0", "1..=10000"],
+        ),
+        (
+            "[foxglove]\nchannels = [\"/lwr/wrench\", \"/wrench\"]\n",
+            &["foxglove.channels[1]", "/wrench", "/classifier/output"],
+        ),
+        (
+            "[foxglove]\nlisten = \"localhost\"\n",
+            &["foxglove.listen", "localhost", "IP:PORT"],
+        ),
         ("[fri]\npriority = 7\n", &["fri.priority", "7", "0..=6"]),
         (
             "[fri]\nlisten = \"localhost\"\n",
@@ -140,6 +153,15 @@ fn start_up_failures_are_errors_that_name_the_key_and_write_nothing() {
     let e = Daemon::start(cfg).unwrap_err();
     assert!(matches!(e, DaemonError::FriBind { .. }), "{e}");
     assert!(e.to_string().contains("fri.listen"));
+
+    // The Foxglove port is taken (a TCP listener on it).
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let mut raw = loopback_raw(None, None);
+    raw.foxglove.enabled = Some(true);
+    raw.foxglove.listen = Some(taken.local_addr().unwrap().to_string());
+    let e = Daemon::start(valid(raw)).unwrap_err();
+    assert!(matches!(e, DaemonError::Foxglove(_)), "{e}");
+    assert!(e.to_string().contains("foxglove.listen"), "{e}");
 
     // The recording directory does not exist.
     let cfg = loopback_config(None, Some(&dir.path().join("no/such/dir/x.mcap")));
