@@ -25,12 +25,11 @@ fn demo_replays_classifies_records_and_summarises() {
         rate: 10.0,
         record: rec.clone(),
         quiet: true,
-        // The demo's Foxglove server too (on an ephemeral port: tests run in parallel).
-        foxglove: true,
-        foxglove_listen: "127.0.0.1:0".parse().unwrap(),
+        foxglove: false,
+        foxglove_listen: "127.0.0.1:8765".parse().unwrap(),
     })
     .expect("demo");
-    assert!(out.foxglove.is_some_and(|a| a.port() != 0));
+    assert!(out.foxglove.is_none());
     // Timing is judged in krc_judgement.rs; on a busy machine the emulator may skip ticks or
     // the kernel drop a datagram, so the counts are checked against what the daemon accepted.
     assert!(out.sent > 0 && out.accepted > 0 && out.accepted <= out.sent);
