@@ -94,6 +94,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         publish = %handle.publish_addr(),
         "contactd running; SIGINT or SIGTERM to stop, SIGUSR1 for a flight-recorder dump"
     );
+    if let Some(a) = handle.foxglove_addr() {
+        tracing::info!("Foxglove live view: open ws://{a} (docs/foxglove.md)");
+    }
     while !shutdown.load(Ordering::Relaxed) && !handle.is_failed() {
         if dump.swap(false, Ordering::Relaxed) {
             handle.request_dump();
