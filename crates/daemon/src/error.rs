@@ -57,6 +57,14 @@ pub enum DaemonError {
     /// The Foxglove WebSocket server could not start (`[foxglove]`).
     #[error("{0}")]
     Foxglove(#[from] crate::foxglove::FoxgloveError),
+    /// The Zenoh session or one of its declarations could not be made (`[zenoh]`).
+    #[error("zenoh: {what}: {message}")]
+    Zenoh {
+        /// What was being opened or declared (e.g. `session`, a key expression).
+        what: String,
+        /// Zenoh's message.
+        message: String,
+    },
     /// A thread could not be spawned.
     #[error("cannot start thread {name}: {source}")]
     Spawn {

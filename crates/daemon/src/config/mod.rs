@@ -15,6 +15,7 @@ pub mod blackbox;
 mod error;
 pub mod foxglove;
 pub mod publish;
+pub mod zenoh;
 
 use std::net::SocketAddr;
 
@@ -29,6 +30,7 @@ pub use error::ConfigError;
 use error::invalid;
 pub use foxglove::{FoxgloveChannel, FoxgloveConfig, RawFoxglove};
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
+pub use zenoh::{RawZenoh, ZenohConfig};
 
 // ---------------------------------------------------------------------------------------------
 // Raw (serde) shapes: exactly the file's keys.
@@ -66,6 +68,9 @@ pub struct RawConfig {
     /// `[foxglove]`.
     #[serde(default)]
     pub foxglove: RawFoxglove,
+    /// `[zenoh]`.
+    #[serde(default)]
+    pub zenoh: RawZenoh,
 }
 
 /// `[fri]` as written.
@@ -313,6 +318,7 @@ pub struct Config {
     pub(crate) telemetry: TelemetryConfig,
     pub(crate) blackbox: BlackboxConfig,
     pub(crate) foxglove: FoxgloveConfig,
+    pub(crate) zenoh: ZenohConfig,
 }
 
 impl Config {
@@ -347,6 +353,10 @@ impl Config {
     /// `[foxglove]`.
     pub fn foxglove(&self) -> &FoxgloveConfig {
         &self.foxglove
+    }
+    /// `[zenoh]`.
+    pub fn zenoh(&self) -> &ZenohConfig {
+        &self.zenoh
     }
     /// `[telemetry]`.
     pub fn telemetry(&self) -> &TelemetryConfig {
@@ -525,6 +535,7 @@ impl Config {
             },
             blackbox: self.blackbox.to_raw(),
             foxglove: self.foxglove.to_raw(),
+            zenoh: self.zenoh.to_raw(),
         }
     }
 
@@ -786,6 +797,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
     let publish = raw.publish.validate()?;
     let blackbox = raw.blackbox.validate()?;
     let foxglove = raw.foxglove.validate()?;
+    let zenoh = raw.zenoh.validate()?;
 
     Ok(Config {
         fri: FriConfig {
@@ -830,6 +842,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
         },
         blackbox,
         foxglove,
+        zenoh,
     })
 }
 
