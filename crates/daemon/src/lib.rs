@@ -40,9 +40,9 @@ pub mod classify;
 pub mod clock;
 pub mod config;
 mod error;
-pub mod foxglove;
 #[cfg(feature = "zenoh")]
 pub mod fleet;
+pub mod foxglove;
 pub mod health;
 pub mod load;
 pub mod publish;
