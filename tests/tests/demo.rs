@@ -27,6 +27,8 @@ fn demo_replays_classifies_records_and_summarises() {
         quiet: true,
         foxglove: false,
         foxglove_listen: "127.0.0.1:8765".parse().unwrap(),
+        // `--zenoh` on an ephemeral loopback port: the demo runs the same with the bridge on.
+        zenoh: Some("tcp/127.0.0.1:0".into()),
     })
     .expect("demo");
     assert!(out.foxglove.is_none());
@@ -78,6 +80,7 @@ fn demo_refuses_a_bad_rate_and_a_missing_run() {
         quiet: true,
         foxglove: false,
         foxglove_listen: "127.0.0.1:8765".parse().unwrap(),
+        zenoh: None,
     };
     let e = run(args(0.0, None)).unwrap_err().to_string();
     assert!(e.contains("--rate"), "{e}");
