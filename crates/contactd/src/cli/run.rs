@@ -95,6 +95,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         publish = %handle.publish_addr(),
         "contactd running; SIGINT or SIGTERM to stop, SIGUSR1 for a flight-recorder dump"
     );
+    if let Some(a) = handle.foxglove_addr() {
+        tracing::info!("Foxglove live view: open ws://{a} (docs/foxglove.md)");
+    }
     if let Some(z) = handle.telemetry().snapshot().zenoh {
         tracing::info!(
             robot = %z.robot,

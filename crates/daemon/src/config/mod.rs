@@ -13,6 +13,7 @@
 
 pub mod blackbox;
 mod error;
+pub mod foxglove;
 pub mod publish;
 pub mod zenoh;
 
@@ -27,6 +28,7 @@ use serde::{Deserialize, Serialize};
 pub use blackbox::{BlackboxConfig, RawBlackbox, TriggerKind};
 pub use error::ConfigError;
 use error::invalid;
+pub use foxglove::{FoxgloveChannel, FoxgloveConfig, RawFoxglove};
 pub use publish::{PublishConfig, RawPublish, StaticDestination};
 pub use zenoh::{RawZenoh, ZenohConfig};
 
@@ -63,6 +65,9 @@ pub struct RawConfig {
     /// `[blackbox]`.
     #[serde(default)]
     pub blackbox: RawBlackbox,
+    /// `[foxglove]`.
+    #[serde(default)]
+    pub foxglove: RawFoxglove,
     /// `[zenoh]`.
     #[serde(default)]
     pub zenoh: RawZenoh,
@@ -312,6 +317,7 @@ pub struct Config {
     pub(crate) record: RecordConfig,
     pub(crate) telemetry: TelemetryConfig,
     pub(crate) blackbox: BlackboxConfig,
+    pub(crate) foxglove: FoxgloveConfig,
     pub(crate) zenoh: ZenohConfig,
 }
 
@@ -343,6 +349,10 @@ impl Config {
     /// `[blackbox]`.
     pub fn blackbox(&self) -> &BlackboxConfig {
         &self.blackbox
+    }
+    /// `[foxglove]`.
+    pub fn foxglove(&self) -> &FoxgloveConfig {
+        &self.foxglove
     }
     /// `[zenoh]`.
     pub fn zenoh(&self) -> &ZenohConfig {
@@ -524,6 +534,7 @@ impl Config {
                 ),
             },
             blackbox: self.blackbox.to_raw(),
+            foxglove: self.foxglove.to_raw(),
             zenoh: self.zenoh.to_raw(),
         }
     }
@@ -785,6 +796,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
 
     let publish = raw.publish.validate()?;
     let blackbox = raw.blackbox.validate()?;
+    let foxglove = raw.foxglove.validate()?;
     let zenoh = raw.zenoh.validate()?;
 
     Ok(Config {
@@ -829,6 +841,7 @@ fn validate(raw: RawConfig) -> Result<Config, ConfigError> {
             status_interval: (status > 0.0).then(|| Duration::from_secs_f64(status)),
         },
         blackbox,
+        foxglove,
         zenoh,
     })
 }
