@@ -207,11 +207,28 @@ pub fn contactd_binary() -> PathBuf {
         .expect("target/<profile>/deps/<test>")
         .to_path_buf();
     let bin = profile_dir.join(format!("contactd{}", std::env::consts::EXE_SUFFIX));
-    // Missing, or possibly stale (older than this test, which links the current library):
-    // let cargo decide (a no-op when it is fresh).
+    // Missing, or stale: older than the newest `contactd` library in deps/ (the one this test
+    // links; cargo links the binary after it in the same build). Then let cargo build it. Not
+    // "older than this test": `cargo test --workspace` links test binaries after the bin, and
+    // a rebuild from here resolves features for `-p contactd` alone, which recompiles much of
+    // the dependency tree (minutes, with Zenoh in it).
+    let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let newest_lib = std::fs::read_dir(profile_dir.join("deps"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| {
+            let n = e.file_name();
+            let n = n.to_string_lossy();
+            n.starts_with("libcontactd-") && n.ends_with(".rlib")
+        })
+        .filter_map(|e| m(&e.path()))
+        .max();
     let stale = |b: &Path| -> bool {
-        let m = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        m(b).is_none_or(|t| m(&exe).is_some_and(|e| t < e))
+        m(b).is_none_or(|t| {
+            newest_lib.is_some_and(|l| t < l)
+                || newest_lib.is_none() && m(&exe).is_some_and(|e| t < e)
+        })
     };
     if stale(&bin) {
         let target_dir = profile_dir.parent().expect("target dir");
