@@ -55,8 +55,17 @@ pub enum DaemonError {
     #[error("{0}")]
     Publish(#[from] PublishError),
     /// The Foxglove WebSocket server could not start (`[foxglove]`).
+    #[cfg(feature = "foxglove")]
     #[error("{0}")]
     Foxglove(#[from] crate::foxglove::FoxgloveError),
+    /// A config section asks for what this build leaves out (a cargo feature turned off).
+    #[error("{key} = true: this build of contactd-daemon has no `{feature}` feature")]
+    NotBuilt {
+        /// The config key.
+        key: &'static str,
+        /// The missing cargo feature.
+        feature: &'static str,
+    },
     /// The Zenoh session or one of its declarations could not be made (`[zenoh]`).
     #[error("zenoh: {what}: {message}")]
     Zenoh {

@@ -42,6 +42,7 @@ pub mod config;
 mod error;
 #[cfg(feature = "zenoh")]
 pub mod fleet;
+#[cfg(feature = "foxglove")]
 pub mod foxglove;
 pub mod health;
 pub mod load;
@@ -117,6 +118,7 @@ pub struct DaemonHandle {
     dump_requests: Arc<AtomicU64>,
     publisher: Option<PublisherHandle>,
     publisher_reported: bool,
+    #[cfg(feature = "foxglove")]
     foxglove: Option<foxglove::FoxgloveHandle>,
     phases: Vec<String>,
 }
@@ -242,6 +244,7 @@ impl Daemon {
             Arc::clone(&telemetry),
         );
         classify_loop.to_blackbox = decision_tap;
+        #[cfg(feature = "foxglove")]
         let (foxglove, foxglove_health) = if cfg.foxglove.enabled {
             let f = foxglove::spawn(
                 &cfg.foxglove,
@@ -251,9 +254,20 @@ impl Daemon {
             )?;
             threads.watch("contactd-foxglove", false, f.thread);
             classify_loop.taps.push(f.tap);
-            (Some(f.handle), Some(f.health))
+            let health = f.health;
+            let sink: HealthSink = Box::new(move |h| health.send(h));
+            (Some(f.handle), Some(sink))
         } else {
             (None, None)
+        };
+        #[cfg(not(feature = "foxglove"))]
+        let foxglove_health: Option<HealthSink> = if cfg.foxglove.enabled {
+            return Err(DaemonError::NotBuilt {
+                key: "foxglove.enabled",
+                feature: "foxglove",
+            });
+        } else {
+            None
         };
         classify_loop.taps.extend(zenoh_tap);
         let classify = spawn_classifier(
@@ -299,6 +313,7 @@ impl Daemon {
             dump_requests,
             publisher: Some(publisher),
             publisher_reported: false,
+            #[cfg(feature = "foxglove")]
             foxglove,
             phases,
         })
@@ -353,6 +368,9 @@ fn spawn_blackbox(
     threads.watch(name, false, h);
     Ok(outcome)
 }
+
+/// Where the telemetry thread also hands each link-health record (the Foxglove server).
+type HealthSink = Box<dyn Fn(contactd_subscriber::health::HealthRepr) + Send>;
 
 /// The Zenoh bridge when `[zenoh] enabled`: session opened and declared, thread started.
 #[cfg(feature = "zenoh")]
@@ -503,7 +521,7 @@ fn spawn_telemetry(
     t: Arc<Telemetry>,
     publisher: publish::StatsReader,
     health_out: publish::HealthSender,
-    foxglove_health: Option<foxglove::FoxgloveHealth>,
+    foxglove_health: Option<HealthSink>,
     mut drain: LatencyDrain,
     stop: Arc<AtomicBool>,
     status_interval: Option<Duration>,
@@ -526,7 +544,7 @@ fn spawn_telemetry(
                 t.set_health(h);
                 health_out.send(h);
                 if let Some(f) = &foxglove_health {
-                    f.send(h);
+                    f(h);
                 }
             }
             other.tick(&t, clock::mono_ns());
@@ -604,12 +622,17 @@ impl DaemonHandle {
 
     /// The Foxglove WebSocket server's address (`None` with `foxglove.enabled = false`).
     pub fn foxglove_addr(&self) -> Option<SocketAddr> {
-        self.foxglove
+        #[cfg(feature = "foxglove")]
+        return self
+            .foxglove
             .as_ref()
-            .map(foxglove::FoxgloveHandle::local_addr)
+            .map(foxglove::FoxgloveHandle::local_addr);
+        #[cfg(not(feature = "foxglove"))]
+        None
     }
 
     /// The Foxglove server's figures (`None` when it is off).
+    #[cfg(feature = "foxglove")]
     pub fn foxglove_stats(&self) -> Option<foxglove::FoxgloveStats> {
         self.foxglove.as_ref().map(foxglove::FoxgloveHandle::stats)
     }
