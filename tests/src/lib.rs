@@ -125,6 +125,20 @@ pub fn emulator_config(period_ms: u32, speed: f64) -> EmulatorConfig {
     }
 }
 
+/// Replays every sample once in MON, then closes, at `speed`× real time and the `naive_sleep`
+/// schedule (it never skips a tick when the machine is busy, so datagram k always carries
+/// sample k): timing-independent, for tests that compare streams sample for sample.
+pub fn mon_replay(speed: f64) -> EmulatorConfig {
+    let mut e = emulator_config(10, speed);
+    e.schedule = contactd_emulator::config::Schedule::NaiveSleep;
+    e.script = vec![
+        contactd_emulator::ScriptStep::FriOpen { seq: None },
+        contactd_emulator::ScriptStep::WaitRunEnd { timeout_s: None },
+        contactd_emulator::ScriptStep::FriClose,
+    ];
+    e
+}
+
 /// Everything one emulator → daemon → subscriber session produced.
 #[derive(Debug)]
 pub struct Session {

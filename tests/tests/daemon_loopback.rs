@@ -10,26 +10,12 @@ use std::collections::BTreeSet;
 
 use contactd_classifier::classify_run;
 use contactd_daemon::sample::flags;
-use contactd_emulator::config::Schedule;
-use contactd_emulator::{EmulatorConfig, ScriptStep};
 use contactd_recording::mcap::{
     TOPIC_CLASSIFIER_OUTPUT, TOPIC_DECISION, TOPIC_LIKELIHOODS, TOPIC_WRENCH, read_mcap,
 };
 use contactd_tests::*;
 
 const N: usize = 2000;
-
-/// Replay every sample once in MON, then close: timing-independent.
-fn mon_replay(speed: f64) -> EmulatorConfig {
-    let mut e = emulator_config(10, speed);
-    e.schedule = Schedule::NaiveSleep;
-    e.script = vec![
-        ScriptStep::FriOpen { seq: None },
-        ScriptStep::WaitRunEnd { timeout_s: None },
-        ScriptStep::FriClose,
-    ];
-    e
-}
 
 fn measurements(
     samples: &[contactd_subscriber::SampleRepr],

@@ -23,8 +23,7 @@ use std::time::Duration;
 use contactd_daemon::Daemon;
 use contactd_daemon::config::RawConfig;
 use contactd_daemon::sample::flags;
-use contactd_emulator::config::Schedule;
-use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
+use contactd_emulator::Emulator;
 use contactd_subscriber::SampleRepr;
 use contactd_subscriber::protocol::NO_DECISION;
 use contactd_tests::*;
@@ -32,17 +31,6 @@ use serde_json::Value;
 
 const N: usize = 2000;
 const ALL: &str = "/lwr/wrench,/classifier/output,/prior/expected,/link/health";
-
-fn mon_replay() -> EmulatorConfig {
-    let mut e = emulator_config(10, 5.0);
-    e.schedule = Schedule::NaiveSleep;
-    e.script = vec![
-        ScriptStep::FriOpen { seq: None },
-        ScriptStep::WaitRunEnd { timeout_s: None },
-        ScriptStep::FriClose,
-    ];
-    e
-}
 
 fn config(model: &Path) -> RawConfig {
     let mut raw = loopback_raw(Some(model), None);
@@ -165,7 +153,7 @@ fn the_foxglove_stream_equals_the_udp_stream_sample_for_sample() {
     let node = Node::start(fox, ALL, &out, "read");
     node.wait_subscribed(4);
     let mut sub = subscribe(&handle);
-    let em = Emulator::new(mon_replay(), run.clone())
+    let em = Emulator::new(mon_replay(5.0), run.clone())
         .unwrap()
         .spawn(handle.fri_addr(), Duration::from_secs(120))
         .unwrap();
@@ -305,7 +293,7 @@ fn a_blocked_and_a_vanished_client_cost_the_fri_loop_nothing() {
     let mut vanishing = Node::start(fox, ALL, &dir.path().join("vanish.jsonl"), "read");
     vanishing.wait_subscribed(4);
     let mut sub = subscribe(&handle);
-    let em = Emulator::new(mon_replay(), run)
+    let em = Emulator::new(mon_replay(5.0), run)
         .unwrap()
         .spawn(handle.fri_addr(), Duration::from_secs(120))
         .unwrap();

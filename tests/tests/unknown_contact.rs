@@ -15,8 +15,7 @@ use std::sync::OnceLock;
 
 use contactd_classifier::{Model, classify_run};
 use contactd_daemon::sample::flags;
-use contactd_emulator::config::{Schedule, WrenchOffset};
-use contactd_emulator::{EmulatorConfig, ScriptStep};
+use contactd_emulator::config::WrenchOffset;
 use contactd_recording::Run;
 use contactd_recording::mcap::{TOPIC_DECISION, read_decisions, read_mcap};
 use contactd_sim::anomaly::{AnomalyConfig, AnomalyKind, AnomalyWindow, Onset, inject};
@@ -132,19 +131,6 @@ fn offline_detection_and_false_alarms_per_kind() {
             );
         }
     }
-}
-
-/// Replay every sample once in MON, then close (as `daemon_loopback.rs`): datagram k carries
-/// sample k whatever the machine's load.
-fn mon_replay(speed: f64) -> EmulatorConfig {
-    let mut e = emulator_config(10, speed);
-    e.schedule = Schedule::NaiveSleep;
-    e.script = vec![
-        ScriptStep::FriOpen { seq: None },
-        ScriptStep::WaitRunEnd { timeout_s: None },
-        ScriptStep::FriClose,
-    ];
-    e
 }
 
 /// The measurements of a session (not the lost-controller marker), by replay index.

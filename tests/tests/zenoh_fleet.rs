@@ -16,23 +16,11 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 use contactd_daemon::Daemon;
 use contactd_daemon::sample::flags;
-use contactd_emulator::config::Schedule;
-use contactd_emulator::{Emulator, EmulatorConfig, ScriptStep};
+use contactd_emulator::Emulator;
 use contactd_tests::*;
 use serde_json::Value;
 
 const N: usize = 1500;
-
-fn mon_replay() -> EmulatorConfig {
-    let mut e = emulator_config(10, 5.0);
-    e.schedule = Schedule::NaiveSleep;
-    e.script = vec![
-        ScriptStep::FriOpen { seq: None },
-        ScriptStep::WaitRunEnd { timeout_s: None },
-        ScriptStep::FriClose,
-    ];
-    e
-}
 
 fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0")
@@ -135,7 +123,7 @@ fn python_zenoh_client_sees_two_robots_sample_for_sample_and_their_coming_and_go
         .iter()
         .zip(runs.iter())
         .map(|(h, run)| {
-            Emulator::new(mon_replay(), run.clone())
+            Emulator::new(mon_replay(5.0), run.clone())
                 .unwrap()
                 .spawn(h.fri_addr(), std::time::Duration::from_secs(120))
                 .unwrap()
@@ -293,7 +281,7 @@ fn a_zenoh_consumer_that_never_reads_costs_the_fri_loop_nothing() {
     }
     let mut sub = subscribe(&handle);
     let run = first_samples(&bundled_run("shore30", 5), N);
-    let em = Emulator::new(mon_replay(), run)
+    let em = Emulator::new(mon_replay(5.0), run)
         .unwrap()
         .spawn(handle.fri_addr(), std::time::Duration::from_secs(120))
         .unwrap();
@@ -351,7 +339,7 @@ fn a_ros2_consumer_on_rmw_zenoh_keys_decodes_wrench_and_contact_state() {
     std::thread::sleep(std::time::Duration::from_millis(1000));
     let mut sub = subscribe(&handle);
     let run = first_samples(&bundled_run("shore6", 5), N);
-    let em = Emulator::new(mon_replay(), run)
+    let em = Emulator::new(mon_replay(5.0), run)
         .unwrap()
         .spawn(handle.fri_addr(), std::time::Duration::from_secs(120))
         .unwrap();

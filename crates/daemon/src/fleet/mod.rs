@@ -138,12 +138,7 @@ pub fn open(
             .wait()
             .map_err(zerr(key.to_owned()))
     };
-    let state_enc = match cfg.state_encoding {
-        StateEncoding::Json => Encoding::APPLICATION_JSON,
-        StateEncoding::Binary => {
-            Encoding::APPLICATION_OCTET_STREAM.with_schema("contactd-subscriber-sample-v1")
-        }
-    };
+    let state_enc = state_encoding(cfg.state_encoding);
     let pick = |s: Stream| cfg.publishes(s);
     let state = pick(Stream::State)
         .then(|| publisher(&keys.state, state_enc, Priority::DataHigh))
@@ -175,8 +170,17 @@ pub fn open(
             .callback(move |query| {
                 let sample = latest.lock().ok().and_then(|l| l.sample);
                 if let Some(c) = sample {
-                    let (payload, enc) = encode_state(&c, encoding, &phases);
-                    let _ = query.reply(key.clone(), payload).encoding(enc).wait();
+                    let mut payload = Vec::new();
+                    write_state(
+                        &crate::publish::to_wire(&c),
+                        encoding,
+                        &phases,
+                        &mut payload,
+                    );
+                    let _ = query
+                        .reply(key.clone(), payload)
+                        .encoding(state_encoding(encoding))
+                        .wait();
                 }
                 counters.queries.fetch_add(1, Relaxed);
             })
@@ -257,23 +261,29 @@ pub fn open(
     })
 }
 
-/// One state payload and its Zenoh encoding (allocates: queries only).
-fn encode_state(c: &ClassifiedSample, e: StateEncoding, phases: &[String]) -> (Vec<u8>, Encoding) {
-    let s = crate::publish::to_wire(c);
+/// The Zenoh encoding `state` is put (and answered) with.
+fn state_encoding(e: StateEncoding) -> Encoding {
+    match e {
+        StateEncoding::Json => Encoding::APPLICATION_JSON,
+        StateEncoding::Binary => {
+            Encoding::APPLICATION_OCTET_STREAM.with_schema("contactd-subscriber-sample-v1")
+        }
+    }
+}
+
+/// One `state` payload into `out` (cleared first).
+fn write_state(
+    s: &contactd_subscriber::protocol::SampleRepr,
+    e: StateEncoding,
+    phases: &[String],
+    out: &mut Vec<u8>,
+) {
     match e {
         StateEncoding::Json => {
-            let mut out = Vec::new();
-            s.write_json(phases, &mut out);
-            (out, Encoding::APPLICATION_JSON)
+            out.clear();
+            s.write_json(phases, out);
         }
-        StateEncoding::Binary => {
-            let mut out = Vec::new();
-            write_state_binary(&s, &mut out);
-            (
-                out,
-                Encoding::APPLICATION_OCTET_STREAM.with_schema("contactd-subscriber-sample-v1"),
-            )
-        }
+        StateEncoding::Binary => write_state_binary(s, out),
     }
 }
 
@@ -335,13 +345,7 @@ impl FleetBridge {
     fn publish(&mut self, c: &ClassifiedSample, last_err: &mut u64) {
         let s = crate::publish::to_wire(c);
         if let Some(p) = &self.state {
-            match self.cfg.state_encoding {
-                StateEncoding::Json => {
-                    self.json.clear();
-                    s.write_json(&self.phases, &mut self.json);
-                }
-                StateEncoding::Binary => write_state_binary(&s, &mut self.json),
-            }
+            write_state(&s, self.cfg.state_encoding, &self.phases, &mut self.json);
             if self.put(p, &self.json, last_err) {
                 self.counters.state_puts.fetch_add(1, Relaxed);
             }
