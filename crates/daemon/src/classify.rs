@@ -18,8 +18,10 @@
 //!
 //! A full downstream
 //! ring drops that sample for that consumer only, counts it and flags the next one it gets
-//! `RING_OVERFLOW`. The thread sleeps until the FRI thread unparks it (after every push and
-//! when it hangs up), takes everything in the ring at once, and wakes the publisher once per
+//! `RING_OVERFLOW`. The thread sleeps until the FRI thread unparks it (after a push while a
+//! consumer waits for live samples or the ring is half full, for a lost-controller marker, and
+//! when it hangs up: `crate::wake`) or its backstop [`PARK`] runs out, takes everything in the
+//! ring at once, and wakes the publisher once per
 //! batch; it ends when the FRI side has hung up and the ring is empty, and then wakes the
 //! recorder so it ends too.
 
@@ -34,10 +36,11 @@ use crate::clock;
 use crate::sample::{ClassifiedSample, WrenchSample, flags};
 use crate::telemetry::Telemetry;
 
-/// Longest park between ring checks, a backstop only: the FRI thread unparks this thread after
-/// every push and when it hangs up, and an unpark that comes before the park is kept as a token
-/// (`std::thread::park`), so none is missed. A short timeout here was ~2000 wake-ups per second
-/// without work (issue 20).
+/// Longest park between ring checks. While a consumer waits for live samples the FRI thread
+/// unparks this thread after every push (an unpark that comes before the park is kept as a
+/// token, `std::thread::park`, so none is missed) and this is a backstop only; while nobody
+/// does, this is how often the ring is drained in one batch (`crate::wake`). A short timeout
+/// here was ~2000 wake-ups per second without work (issue 20).
 pub const PARK: Duration = Duration::from_millis(100);
 
 /// The behaviour prior as the classifier thread runs it: the predictor and the material code

@@ -54,6 +54,7 @@ pub mod sample;
 pub mod tap;
 pub mod telemetry;
 pub mod threads;
+pub mod wake;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -270,6 +271,10 @@ impl Daemon {
             None
         };
         classify_loop.taps.extend(zenoh_tap);
+        let demand = classify_loop.taps.iter().fold(
+            wake::Demand::default().with_publisher(publisher.notifier()),
+            |d, t| d.with_tap(t.listening_flag()),
+        );
         let classify = spawn_classifier(
             &mut threads,
             classify_loop,
@@ -297,7 +302,7 @@ impl Daemon {
             cycle_tap,
             rings.latency.0,
             &telemetry,
-            classify,
+            wake::ClassifierWake::new(classify, demand, cfg.rt.ring_capacity),
             &shutdown,
         )?;
 
@@ -574,7 +579,7 @@ fn spawn_fri(
     blackbox: Option<blackbox::CycleTap>,
     latency: LatencyExchange,
     telemetry: &Telemetry,
-    classify: std::thread::Thread,
+    classify: wake::ClassifierWake,
     shutdown: &Arc<AtomicBool>,
 ) -> Result<(), DaemonError> {
     let counters = Arc::clone(&telemetry.fri);

@@ -44,6 +44,7 @@ use crate::blackbox::{CycleRecord, CycleTap, Outcome};
 use crate::clock::Clock;
 use crate::sample::{WrenchSample, flags};
 use crate::telemetry::{FriCounters, LatencyExchange, REJECT_SLOTS};
+use crate::wake::ClassifierWake;
 
 /// Receive buffer size: larger than a measurement so oversized datagrams are seen as such.
 pub const RECV_BUF: usize = contactd_fri::socket::RECV_BUF_LEN;
@@ -85,8 +86,8 @@ pub struct RtParts<C: Clock> {
     pub counters: Arc<FriCounters>,
     /// The reply-latency histogram hand-over.
     pub latency: LatencyExchange,
-    /// Unparked after every push (the classifier thread).
-    pub wake: Option<std::thread::Thread>,
+    /// Wakes the classifier thread after a push when someone waits ([`ClassifierWake`]).
+    pub wake: Option<ClassifierWake>,
     /// Set to stop the loop.
     pub shutdown: Arc<AtomicBool>,
     /// KRL numbering (1..=16: `$FRI_TO_INT[n]`) of the ground-truth phase slot.
@@ -106,7 +107,7 @@ pub struct RtLoop<C: Clock> {
     blackbox: Option<CycleTap>,
     counters: Arc<FriCounters>,
     latency: LatencyExchange,
-    wake: Option<std::thread::Thread>,
+    wake: Option<ClassifierWake>,
     shutdown: Arc<AtomicBool>,
     truth_slot: usize,
     max_wait: Duration,
@@ -160,8 +161,8 @@ impl<C: Clock> RtLoop<C> {
         // (no polling timeout needed to notice the end).
         let wake = self.wake.take();
         drop(self);
-        if let Some(t) = wake {
-            t.unpark();
+        if let Some(w) = wake {
+            w.now();
         }
     }
 
@@ -334,6 +335,11 @@ impl<C: Clock> RtLoop<C> {
         };
         self.last_sample = Some(sample);
         self.push(sample);
+        if let Some(w) = &self.wake {
+            // A futex wake only when someone waits for the sample now or the ring is filling
+            // (`crate::wake`); no allocation, no lock.
+            w.after_push(self.tx.slots());
+        }
     }
 
     /// One record to the flight recorder, after the reply (a full ring drops it, never blocks).
@@ -347,10 +353,6 @@ impl<C: Clock> RtLoop<C> {
         self.overflowed = self.tx.push(sample).is_err();
         if self.overflowed {
             self.counters.ring_drops.fetch_add(1, Relaxed);
-        }
-        if let Some(t) = &self.wake {
-            // A futex wake only if the classifier is parked; no allocation, no lock.
-            t.unpark();
         }
     }
 
@@ -388,6 +390,9 @@ impl<C: Clock> RtLoop<C> {
             ..base
         };
         self.push(marker);
+        if let Some(w) = &self.wake {
+            w.now();
+        }
     }
 
     /// Drains the session's events into the connected flag and returns the flags they imply

@@ -38,17 +38,13 @@ impl crate::telemetry::PipelineCounters {
 /// How the classifier wakes a tap's consumer (called after a batch, only while listening).
 pub type Wake = Box<dyn Fn() + Send>;
 
-struct Shared {
-    listening: AtomicBool,
-}
-
 /// The classifier's end of a tap.
 pub struct OutputTap {
     kind: TapKind,
     tx: rtrb::Producer<ClassifiedSample>,
     overflow: bool,
     pushed: bool,
-    shared: Arc<Shared>,
+    listening: Arc<AtomicBool>,
     wake: Option<Wake>,
 }
 
@@ -66,33 +62,23 @@ impl std::fmt::Debug for OutputTap {
 pub struct TapReceiver {
     /// Samples in classifier order.
     pub rx: rtrb::Consumer<ClassifiedSample>,
-    shared: Arc<Shared>,
-}
-
-impl std::fmt::Debug for Shared {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Shared")
-            .field("listening", &self.listening.load(Relaxed))
-            .finish()
-    }
+    listening: Arc<AtomicBool>,
 }
 
 /// A tap with room for `capacity` samples (allocated here, never again).
 pub fn tap(kind: TapKind, capacity: usize) -> (OutputTap, TapReceiver) {
     let (tx, rx) = rtrb::RingBuffer::new(capacity.max(1));
-    let shared = Arc::new(Shared {
-        listening: AtomicBool::new(false),
-    });
+    let listening = Arc::new(AtomicBool::new(false));
     (
         OutputTap {
             kind,
             tx,
             overflow: false,
             pushed: false,
-            shared: Arc::clone(&shared),
+            listening: Arc::clone(&listening),
             wake: None,
         },
-        TapReceiver { rx, shared },
+        TapReceiver { rx, listening },
     )
 }
 
@@ -101,6 +87,12 @@ impl OutputTap {
     pub fn with_wake(mut self, wake: Wake) -> OutputTap {
         self.wake = Some(wake);
         self
+    }
+
+    /// The consumer's "someone listens" flag, for the FRI thread's wake rule
+    /// ([`crate::wake::Demand`]).
+    pub fn listening_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.listening)
     }
 
     /// Which consumer this tap feeds.
@@ -125,7 +117,7 @@ impl OutputTap {
     /// Ends a batch: wakes the consumer if something was pushed and it has listeners.
     pub fn end_batch(&mut self) {
         if std::mem::take(&mut self.pushed)
-            && self.shared.listening.load(Relaxed)
+            && self.listening.load(Relaxed)
             && let Some(w) = &self.wake
         {
             w();
@@ -136,7 +128,7 @@ impl OutputTap {
 impl TapReceiver {
     /// The consumer says whether anyone listens; only then does the classifier wake it.
     pub fn set_listening(&self, on: bool) {
-        self.shared.listening.store(on, Relaxed);
+        self.listening.store(on, Relaxed);
     }
 
     /// Whether the classifier side has hung up (the daemon is stopping).

@@ -173,10 +173,15 @@ impl PublishNotifier {
     /// for the samples, and the backstop tick (`publish.drain_interval_us`) still drains and
     /// counts them, so a thread wake-up per cycle is saved (`scripts/bench_floor.sh`).
     pub fn notify(&self) {
-        let s = &self.0;
-        if s.subscribers.load(Relaxed) + s.statics.load(Relaxed) > 0 {
-            s.notify.notify_one();
+        if self.has_listeners() {
+            self.0.notify.notify_one();
         }
+    }
+
+    /// True while a confirmed subscriber or a static destination waits for samples.
+    pub fn has_listeners(&self) -> bool {
+        let s = &self.0;
+        s.subscribers.load(Relaxed) + s.statics.load(Relaxed) > 0
     }
 }
 
