@@ -19,7 +19,7 @@ use contactd_daemon::blackbox::{BlackboxLoop, CycleMsg, CycleTap, Dump, read_dum
 use contactd_daemon::clock::SystemClock;
 use contactd_daemon::config::RawBlackbox;
 use contactd_daemon::rt::{RtLoop, RtParts, reject_names};
-use contactd_daemon::telemetry::{Telemetry, latency_exchange};
+use contactd_daemon::telemetry::{LATENCY_RING, Telemetry, latency_exchange};
 use contactd_emulator::{Emulator, FaultConfig};
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
@@ -204,7 +204,7 @@ fn a_stalled_fri_thread_is_a_late_cycle_with_records_before_and_after() {
     let telemetry = Arc::new(Telemetry::new(reject_names(), false, false));
     let (tx, _rx) = rtrb::RingBuffer::new(1 << 16);
     let (btx, brx) = rtrb::RingBuffer::new(cfg.ring_capacity);
-    let (latency, _drain) = latency_exchange(4);
+    let (latency, _drain) = latency_exchange(LATENCY_RING);
     let mut rt = RtLoop::new(RtParts {
         socket,
         session: Session::new(SessionConfig {
@@ -293,7 +293,7 @@ fn a_slow_flight_recorder_loses_records_counted_never_answers() {
     let telemetry = Arc::new(Telemetry::new(reject_names(), false, false));
     let (tx, _rx) = rtrb::RingBuffer::new(1 << 16);
     let (btx, brx) = rtrb::RingBuffer::new(1024);
-    let (latency, _drain) = latency_exchange(4);
+    let (latency, _drain) = latency_exchange(LATENCY_RING);
     let mut rt = RtLoop::new(RtParts {
         socket,
         session: Session::new(SessionConfig::default()),

@@ -144,7 +144,7 @@ impl Rings {
             fri: rtrb::RingBuffer::new(capacity),
             publish: rtrb::RingBuffer::new(capacity),
             record: recording.then(|| rtrb::RingBuffer::new(capacity)),
-            latency: telemetry::latency_exchange(4),
+            latency: telemetry::latency_exchange(telemetry::LATENCY_RING),
         }
     }
 }

@@ -3,7 +3,7 @@
 //! Contract (checked by `tests/rt_no_alloc.rs` with a counting allocator):
 //! - After [`RtLoop::new`] nothing here allocates, locks, logs or does I/O other than the one
 //!   socket: state is owned and preallocated (receive and reply buffers, the session with its
-//!   fixed event queue, the ring producer, a fixed-bounds histogram), counters are `Relaxed`
+//!   fixed event queue, the ring producers for samples and reply latencies), counters are `Relaxed`
 //!   atomics with this thread as their only writer.
 //! - Each fresh measurement is answered *first*, to the source address and port it came from,
 //!   before any other work; the time from receive to reply-sent is recorded.
@@ -29,7 +29,7 @@
 //!   (`Session::counters()`), copied into the same atomics after each step. The loop holds
 //!   that one `Arc` of atomics and no other shared state: no lock is reachable from it.
 //! - Time comes from the [`Clock`] it is given ([`crate::clock::SystemClock`] in the daemon), so
-//!   tests drive the watchdog and the latency hand-over with a `ManualClock`.
+//!   tests drive the watchdog with a `ManualClock`.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -48,9 +48,6 @@ use crate::wake::ClassifierWake;
 
 /// Receive buffer size: larger than a measurement so oversized datagrams are seen as such.
 pub const RECV_BUF: usize = contactd_fri::socket::RECV_BUF_LEN;
-
-/// How often the reply-latency histogram is handed to the telemetry thread.
-pub const HAND_OVER_EVERY: Duration = Duration::from_millis(100);
 
 /// Counter slot of a rejection reason.
 pub const fn reject_index(r: RejectReason) -> usize {
@@ -84,7 +81,7 @@ pub struct RtParts<C: Clock> {
     pub blackbox: Option<CycleTap>,
     /// The counters this thread writes (and nothing else of the telemetry).
     pub counters: Arc<FriCounters>,
-    /// The reply-latency histogram hand-over.
+    /// Reply latencies to the telemetry thread (one value per answer).
     pub latency: LatencyExchange,
     /// Wakes the classifier thread after a push when someone waits ([`ClassifierWake`]).
     pub wake: Option<ClassifierWake>,
@@ -117,7 +114,6 @@ pub struct RtLoop<C: Clock> {
     tx_buf: [u8; CMD_LEN],
     last_sample: Option<WrenchSample>,
     overflowed: bool,
-    last_hand_over_ns: u64,
     foreign_seen: u64,
     /// The peer last stored in `counters.peer`.
     shown_peer: Option<SocketAddr>,
@@ -126,7 +122,6 @@ pub struct RtLoop<C: Clock> {
 impl<C: Clock> RtLoop<C> {
     /// Takes the parts; allocates nothing after this.
     pub fn new(p: RtParts<C>) -> RtLoop<C> {
-        let last_hand_over_ns = p.clock.mono_ns();
         RtLoop {
             socket: p.socket,
             session: p.session,
@@ -144,7 +139,6 @@ impl<C: Clock> RtLoop<C> {
             tx_buf: [0; CMD_LEN],
             last_sample: None,
             overflowed: false,
-            last_hand_over_ns,
             foreign_seen: 0,
             shown_peer: None,
         }
@@ -155,8 +149,6 @@ impl<C: Clock> RtLoop<C> {
         while !self.shutdown.load(Relaxed) {
             self.step();
         }
-        // Final hand-over so the summary has every latency; the ring side drops last.
-        self.latency.hand_over();
         // Drop the producer, then wake the classifier: it sleeps until data or this hang-up
         // (no polling timeout needed to notice the end).
         let wake = self.wake.take();
@@ -188,13 +180,6 @@ impl<C: Clock> RtLoop<C> {
             }
         }
         self.counters.copy_session(self.session.counters());
-        let now_ns = self.clock.mono_ns();
-        if now_ns.saturating_sub(self.last_hand_over_ns) >= HAND_OVER_EVERY.as_nanos() as u64 {
-            // No spare available means the telemetry thread is behind: keep filling the
-            // current histogram and try again next period (nothing is lost).
-            let _ = self.latency.hand_over();
-            self.last_hand_over_ns = now_ns;
-        }
     }
 
     /// Sets the receive timeout to the watchdog deadline when a controller is active (so
@@ -452,7 +437,7 @@ mod tests {
         let clock = ManualClock::at(1_000_000_000);
         let counters = Arc::new(FriCounters::new());
         let (tx, mut rx) = rtrb::RingBuffer::new(16);
-        let (latency, _drain) = latency_exchange(1);
+        let (latency, _drain) = latency_exchange(64);
         let mut rt = RtLoop::new(RtParts {
             socket,
             session: Session::new(SessionConfig::default()),

@@ -453,6 +453,7 @@ pub struct Telemetry {
     /// The flight recorder's counters (written by its thread only).
     pub blackbox: BlackboxCounters,
     reply_latency: Mutex<Histogram<u64>>,
+    reply_latency_dropped: AtomicU64,
     publish: Mutex<Option<PublishStats>>,
     health: Mutex<Option<HealthRepr>>,
     reject_names: [&'static str; REJECT_SLOTS],
@@ -639,6 +640,11 @@ pub struct RecorderSnapshot {
 pub struct LatencySnapshot {
     /// Datagram received → reply sent.
     pub reply: Percentiles,
+    /// Reply latencies the FRI thread could not hand over because the telemetry thread was
+    /// behind by more than the hand-over ring ([`LATENCY_RING`] cycles); the answers
+    /// themselves are unaffected, only their timing is missing from `reply`.
+    #[serde(default)]
+    pub reply_dropped: u64,
 }
 
 /// `publish` in [`Snapshot`].
@@ -673,6 +679,7 @@ impl Telemetry {
             pipe: PipelineCounters::default(),
             blackbox: BlackboxCounters::default(),
             reply_latency: Mutex::new(new_histogram()),
+            reply_latency_dropped: AtomicU64::new(0),
             publish: Mutex::new(None),
             health: Mutex::new(None),
             reject_names,
@@ -684,11 +691,12 @@ impl Telemetry {
         }
     }
 
-    /// Adds a batch of reply latencies handed over by the FRI thread.
-    pub fn merge_reply_latency(&self, h: &Histogram<u64>) {
+    /// Records a batch of reply latencies (ns) handed over by the FRI thread, under one lock.
+    pub fn record_reply_latencies<'a>(&self, ns: impl Iterator<Item = &'a u64>) {
         if let Ok(mut acc) = self.reply_latency.lock() {
-            // Same bounds on both sides, so `add` cannot fail; ignore the impossible error.
-            let _ = acc.add(h);
+            for &v in ns {
+                acc.saturating_record(v.max(HIST_LOW_NS));
+            }
         }
     }
 
@@ -799,6 +807,7 @@ impl Telemetry {
             },
             latency_ns: LatencySnapshot {
                 reply: self.reply_latency(),
+                reply_dropped: self.reply_latency_dropped.load(Relaxed),
             },
             publish: PublishSnapshot {
                 subscribers: publish.as_ref().map_or(0, |p| p.subscribers),
@@ -901,99 +910,80 @@ impl Telemetry {
     }
 }
 
-/// The FRI thread's side of the latency hand-over: it owns `current`; every `period` it swaps
-/// it for an emptied histogram from `empty` and pushes the full one into `full`.
+/// Reply latencies the hand-over ring holds: 16 s at 1 kHz, while the telemetry thread
+/// takes them every 100 ms.
+pub const LATENCY_RING: usize = 16_384;
+
+/// The FRI thread's side of the latency hand-over: one value per answer into an SPSC ring,
+/// which the telemetry thread records into its histograms every tick. A histogram per side
+/// swapped every 100 ms (the earlier design) cost the telemetry thread two `Histogram::add`
+/// scans of ~25 000 buckets per tick, about 1 ms of CPU per second (`scripts/bench_floor.sh`,
+/// issue 20); popping the few hundred values of a tick costs microseconds.
 #[derive(Debug)]
 pub struct LatencyExchange {
-    /// Histogram being filled by the FRI thread.
-    pub current: Box<Histogram<u64>>,
-    /// Full histograms towards the telemetry thread.
-    pub full: rtrb::Producer<Box<Histogram<u64>>>,
-    /// Emptied histograms back from the telemetry thread.
-    pub empty: rtrb::Consumer<Box<Histogram<u64>>>,
+    tx: rtrb::Producer<u64>,
+    dropped: Arc<AtomicU64>,
 }
 
 /// The telemetry thread's side of [`LatencyExchange`].
 #[derive(Debug)]
 pub struct LatencyDrain {
-    /// Full histograms from the FRI thread.
-    pub full: rtrb::Consumer<Box<Histogram<u64>>>,
-    /// Emptied histograms back to it.
-    pub empty: rtrb::Producer<Box<Histogram<u64>>>,
+    rx: rtrb::Consumer<u64>,
+    dropped: Arc<AtomicU64>,
 }
 
-/// Builds both sides with `spares` preallocated spare histograms (plus the current one).
-pub fn latency_exchange(spares: usize) -> (LatencyExchange, LatencyDrain) {
-    // Each ring can hold every histogram in existence, so a push can never fail for capacity.
-    let total = spares + 1;
-    let (full_tx, full_rx) = rtrb::RingBuffer::new(total);
-    let (mut empty_tx, empty_rx) = rtrb::RingBuffer::new(total);
-    for _ in 0..spares {
-        let _ = empty_tx.push(Box::new(new_histogram()));
-    }
+/// Builds both sides with room for `capacity` values, all allocated here.
+pub fn latency_exchange(capacity: usize) -> (LatencyExchange, LatencyDrain) {
+    let (tx, rx) = rtrb::RingBuffer::new(capacity.max(1));
+    let dropped = Arc::new(AtomicU64::new(0));
     (
         LatencyExchange {
-            current: Box::new(new_histogram()),
-            full: full_tx,
-            empty: empty_rx,
+            tx,
+            dropped: Arc::clone(&dropped),
         },
-        LatencyDrain {
-            full: full_rx,
-            empty: empty_tx,
-        },
+        LatencyDrain { rx, dropped },
     )
 }
 
 impl LatencyExchange {
-    /// Records one latency (ns). No allocation: the bounds are fixed and values saturate.
+    /// Hands one latency (ns) over; never blocks or allocates. A full ring (the telemetry
+    /// thread stalled for [`LATENCY_RING`] cycles) drops the value and counts it.
     #[inline]
     pub fn record(&mut self, ns: u64) {
-        self.current.saturating_record(ns.max(HIST_LOW_NS));
-    }
-
-    /// Hands the current histogram over if a spare is available; returns false when none
-    /// was (then it keeps filling the current one: nothing is lost).
-    pub fn hand_over(&mut self) -> bool {
-        if self.current.is_empty() {
-            return true;
-        }
-        match self.empty.pop() {
-            Ok(mut spare) => {
-                core::mem::swap(&mut self.current, &mut spare);
-                // Capacity covers every histogram, so this cannot be full; if it ever were,
-                // the box would come back and be dropped here: count it.
-                if self.full.push(spare).is_err() {
-                    return false;
-                }
-                true
-            }
-            Err(_) => false,
+        if self.tx.push(ns).is_err() {
+            self.dropped.fetch_add(1, Relaxed);
         }
     }
 }
 
 impl LatencyDrain {
-    /// Merges every handed-over histogram into `telemetry` and returns them, reset.
+    /// Records every handed-over latency into `telemetry`.
     pub fn drain_into(&mut self, telemetry: &Telemetry) {
         self.drain_into_window(telemetry, None);
     }
 
-    /// As [`LatencyDrain::drain_into`], also adding each batch to `window` (the link-health
-    /// window's reply times).
+    /// As [`LatencyDrain::drain_into`], also recording each value into `window` (the
+    /// link-health window's reply times).
     pub fn drain_into_window(
         &mut self,
         telemetry: &Telemetry,
-        mut window: Option<&mut Histogram<u64>>,
+        window: Option<&mut Histogram<u64>>,
     ) {
-        while let Ok(mut h) = self.full.pop() {
-            telemetry.merge_reply_latency(&h);
-            if let Some(w) = window.as_deref_mut() {
-                // Same bounds (both from `new_histogram`), so `add` cannot fail.
-                let _ = w.add(&*h);
+        telemetry
+            .reply_latency_dropped
+            .store(self.dropped.load(Relaxed), Relaxed);
+        let n = self.rx.slots();
+        let Ok(chunk) = self.rx.read_chunk(n) else {
+            return;
+        };
+        let (a, b) = chunk.as_slices();
+        telemetry.record_reply_latencies(a.iter().chain(b));
+        if let Some(w) = window {
+            for &v in a.iter().chain(b) {
+                w.saturating_record(v.max(HIST_LOW_NS));
             }
-            h.reset();
-            let _ = self.empty.push(h);
         }
+        chunk.commit_all();
     }
 }
 
@@ -1002,19 +992,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn exchange_moves_counts_without_losing_any() {
+    fn exchange_moves_every_value_and_counts_what_a_full_ring_drops() {
         let t = Telemetry::new([""; REJECT_SLOTS], false, false);
-        let (mut ex, mut drain) = latency_exchange(2);
+        let (mut ex, mut drain) = latency_exchange(128);
+        let mut window = new_histogram();
         for round in 0..5u64 {
             for i in 0..100 {
                 ex.record(1000 + i + round);
             }
-            assert!(ex.hand_over());
-            drain.drain_into(&t);
+            drain.drain_into_window(&t, Some(&mut window));
         }
         let p = t.reply_latency();
         assert_eq!(p.count, 500);
+        assert_eq!(window.len(), 500);
         assert!(p.p50 >= 1000 && p.p50 <= 1110, "{p:?}");
+        // A stalled drain: the ring keeps 128, the rest is counted, nothing already handed
+        // over is lost.
+        for _ in 0..200 {
+            ex.record(5000);
+        }
+        drain.drain_into(&t);
+        assert_eq!(t.reply_latency().count, 628);
+        assert_eq!(t.snapshot().latency_ns.reply_dropped, 72);
     }
 
     #[test]

@@ -28,7 +28,7 @@ use contactd_daemon::clock::SystemClock;
 use contactd_daemon::rt::{RtLoop, RtParts, reject_names};
 use contactd_daemon::sample::flags;
 use contactd_daemon::tap::{TapKind, tap};
-use contactd_daemon::telemetry::{Telemetry, latency_exchange};
+use contactd_daemon::telemetry::{LATENCY_RING, Telemetry, latency_exchange};
 use contactd_fri::session::{Session, SessionConfig};
 use contactd_fri::socket::{FriSocket, SocketOptions};
 use contactd_fri::wire::{CMD_LEN, CmdRepr, FriState, MSR_LEN, MsrRepr};
@@ -67,7 +67,7 @@ fn rt_loop_does_not_allocate_after_warm_up() {
     let (tx, mut rx) = rtrb::RingBuffer::new(8192);
     // The flight recorder armed: one record per datagram into its own ring.
     let (btx, mut brx) = rtrb::RingBuffer::new(8192);
-    let (latency, mut drain) = latency_exchange(4);
+    let (latency, mut drain) = latency_exchange(LATENCY_RING);
     let shutdown = Arc::new(AtomicBool::new(false));
     let mut rt = RtLoop::new(RtParts {
         socket,
