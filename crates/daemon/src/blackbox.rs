@@ -57,8 +57,10 @@ pub const TOPIC_TRIGGER: &str = "/blackbox/trigger";
 pub const METADATA: &str = "blackbox";
 /// Most trigger events listed in one dump (the rest are counted in `triggers_not_listed`).
 pub const MAX_LISTED_TRIGGERS: usize = 256;
-/// Longest park of the flight recorder thread between ring checks.
-pub const PARK: Duration = Duration::from_millis(20);
+/// Longest park of the flight recorder thread between ring checks: nobody needs its records
+/// sooner, and the smallest ring (`blackbox.ring_capacity` 1024) holds ten of these at 1 kHz.
+/// At 20 ms its wake-ups were a tenth of the daemon's CPU at 100 Hz (issue 20).
+pub const PARK: Duration = Duration::from_millis(100);
 
 /// What the daemon did with one datagram (or the watchdog's lost marker).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -116,7 +116,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // A failed recorder, publisher or telemetry thread is logged and counted here; the
         // daemon keeps answering the controller and the exit status reports it at the end.
         handle.poll_failures();
-        std::thread::park_timeout(Duration::from_millis(50));
+        // 200 ms: how soon a signal or a failed thread is noticed. Shorter costs wake-ups for
+        // nothing (at 50 ms this loop was a sixth of the daemon's CPU at 100 Hz, issue 20).
+        std::thread::park_timeout(Duration::from_millis(200));
     }
     tracing::info!("shutting down");
     let summary = handle.shutdown();

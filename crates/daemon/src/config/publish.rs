@@ -149,7 +149,7 @@ impl Default for RawPublish {
             max_decimation: 10_000,
             encoding: Encoding::Binary,
             nak_rate_per_s: 100,
-            drain_interval_us: 100_000,
+            drain_interval_us: 1_000_000,
             dscp: 0,
             destinations: Vec::new(),
         }
