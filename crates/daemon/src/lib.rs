@@ -537,12 +537,20 @@ fn spawn_telemetry(
         let mut other = OtherSourceLog::default();
         let mut monitor = health::HealthMonitor::new(health::HealthConfig::default());
         let mut window = telemetry::new_histogram();
+        let mut last_publish_copy = 0u64;
         while !stop.load(Ordering::Relaxed) {
-            // 100 ms: the FRI thread hands a histogram over every 100 ms (4 spares), and the
-            // status line's shortest period is 0.1 s; waking more often is work for nothing.
+            // 100 ms: the link-health monitor's step and the status line's shortest period;
+            // waking more often is work for nothing.
             std::thread::park_timeout(Duration::from_millis(100));
             drain.drain_into_window(&t, Some(&mut window));
-            t.set_publish(publisher.stats());
+            // The publisher's figures (maps of named counters, built under its locks) once a
+            // second: they were a fifth of this thread's CPU when copied every tick. A STATUS
+            // query gets them fresh from the publisher itself (`publisher`).
+            let now = clock::mono_ns();
+            if now.saturating_sub(last_publish_copy) >= 1_000_000_000 {
+                t.set_publish(publisher.stats());
+                last_publish_copy = now;
+            }
             let inp = health_input(&t, telemetry::Percentiles::of(&window));
             if let Some(h) = monitor.tick(clock::mono_ns(), &inp) {
                 window.reset();
@@ -556,12 +564,14 @@ fn spawn_telemetry(
             if let Some(iv) = status_interval {
                 let now = clock::mono_ns();
                 if now.saturating_sub(last_status) >= iv.as_nanos() as u64 {
+                    t.set_publish(publisher.stats());
                     t.log_status();
                     last_status = now;
                 }
             }
         }
         drain.drain_into(&t);
+        t.set_publish(publisher.stats());
         Ok(())
     })
     .map_err(spawn_err(name))?;
