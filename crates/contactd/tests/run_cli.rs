@@ -169,8 +169,11 @@ fn sigusr1_writes_a_flight_recorder_dump() {
             .unwrap()
             .success()
     );
-    // Keep the controller talking while the dump's post window passes and the file is written.
+    // Keep the controller talking while the dump's post window passes and the file is written,
+    // at a controller's rate: the history holds (history_s + post_s) x rate_hz records, and an
+    // unpaced loop on a fast host could push the first measurements out of it meanwhile.
     let dump = loop {
+        std::thread::sleep(Duration::from_millis(1));
         assert!(
             start.elapsed() < Duration::from_secs(30),
             "no dump in {}",

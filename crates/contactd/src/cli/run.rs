@@ -62,6 +62,31 @@ fn report_rt(handle: &contactd_daemon::DaemonHandle, require: bool) -> anyhow::R
     Ok(())
 }
 
+/// Makes SIGUSR1 increment the daemon's dump-request counter in the handler itself, so a
+/// request reaches the flight recorder on its next drain without waiting for the supervision
+/// loop; then drops the start-up flag handler and passes on a signal that came before.
+#[allow(unsafe_code)]
+fn count_dump_requests(
+    handle: &contactd_daemon::DaemonHandle,
+    early: signal_hook::SigId,
+    early_flag: &AtomicBool,
+) -> anyhow::Result<()> {
+    let requests = handle.dump_requests();
+    // SAFETY: the action only does an atomic add on memory the `Arc` keeps alive, which is
+    // async-signal-safe: no allocation, no lock, no I/O.
+    unsafe {
+        signal_hook::low_level::register(signal_hook::consts::SIGUSR1, move || {
+            requests.fetch_add(1, Ordering::Relaxed);
+        })
+    }
+    .context("installing the handler for SIGUSR1")?;
+    signal_hook::low_level::unregister(early);
+    if early_flag.swap(false, Ordering::Relaxed) {
+        handle.request_dump();
+    }
+    Ok(())
+}
+
 /// Loads the config, applies the flags, runs until a signal, prints the summary.
 pub fn run(args: Args) -> anyhow::Result<()> {
     super::terminal::init_tracing();
@@ -79,13 +104,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&shutdown))
             .with_context(|| format!("installing the handler for signal {sig}"))?;
     }
-    // SIGUSR1: a flight-recorder dump (the handler only sets the flag; the loop below asks).
+    // SIGUSR1: a flight-recorder dump. Until the daemon runs, a flag keeps an early signal;
+    // then the handler increments the daemon's request counter itself (`count_dump_requests`).
     let dump = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&dump))
+    let early_dump = signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&dump))
         .context("installing the handler for SIGUSR1")?;
     let require_rt = cfg.rt().require;
     let zenoh = cfg.zenoh().clone();
     let mut handle = Daemon::start(cfg)?;
+    count_dump_requests(&handle, early_dump, &dump)?;
     if let Err(e) = report_rt(&handle, require_rt) {
         handle.shutdown();
         return Err(e);
@@ -110,13 +137,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     while !shutdown.load(Ordering::Relaxed) && !handle.is_failed() {
-        if dump.swap(false, Ordering::Relaxed) {
-            handle.request_dump();
-        }
         // A failed recorder, publisher or telemetry thread is logged and counted here; the
         // daemon keeps answering the controller and the exit status reports it at the end.
         handle.poll_failures();
-        // 200 ms: how soon a signal or a failed thread is noticed. Shorter costs wake-ups for
+        // 200 ms: how soon SIGINT/SIGTERM or a failed thread is noticed (SIGUSR1 does not
+        // wait for this loop). Shorter costs wake-ups for
         // nothing (at 50 ms this loop was a sixth of the daemon's CPU at 100 Hz, issue 20).
         std::thread::park_timeout(Duration::from_millis(200));
     }
