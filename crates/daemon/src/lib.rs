@@ -690,8 +690,7 @@ impl DaemonHandle {
     }
 
     /// The counter [`DaemonHandle::request_dump`] increments, for a signal handler
-    /// (`signal_hook` cannot increment, so `contactd run` polls a flag and calls
-    /// [`DaemonHandle::request_dump`]).
+    /// (`contactd run`'s SIGUSR1 handler adds to it directly).
     pub fn dump_requests(&self) -> Arc<AtomicU64> {
         Arc::clone(&self.dump_requests)
     }

@@ -15,7 +15,7 @@
 //!   because TTL and interface are per-socket options).
 //! - The ring is drained whenever [`PublishNotifier::notify`] is called (once per classifier
 //!   batch, while anyone is subscribed or a static destination is set) and, as a backstop,
-//!   every `publish.drain_interval_us` (default 100 ms): a producer that notifies gets its
+//!   every `publish.drain_interval_us` (default 1 s): a producer that notifies gets its
 //!   samples out at once, and a publisher nobody listens to does not wake per cycle.
 //! - Each sample is encoded at most once per encoding, into reused buffers (no allocation per
 //!   sample once the JSON buffer has grown to size), then sent to every confirmed lease that
