@@ -29,6 +29,19 @@ fn free_port() -> u16 {
         .expect("a free loopback port")
 }
 
+/// A loopback daemon config with the test model and `[zenoh]` on for `robot`,
+/// listening on `listen`, scouting off (the tests connect explicitly).
+fn zenoh_raw(robot: &str, listen: &str) -> contactd_daemon::config::RawConfig {
+    let (_, model_path) = test_model();
+    let mut raw = loopback_raw(Some(model_path), None);
+    ride_out_host_stalls(&mut raw);
+    raw.zenoh.enabled = Some(true);
+    raw.zenoh.robot = Some(robot.to_owned());
+    raw.zenoh.scouting = Some(false);
+    raw.zenoh.listen = Some(vec![listen.to_owned()]);
+    raw
+}
+
 struct Consumer {
     child: Child,
     stdin: ChildStdin,
@@ -88,26 +101,21 @@ impl Drop for Consumer {
 
 #[test]
 fn python_zenoh_client_sees_two_robots_sample_for_sample_and_their_coming_and_going() {
-    let (_, model_path) = test_model();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let robots = ["lwr-a", "lwr-b"];
     let mut handles = Vec::new();
     for (i, robot) in robots.iter().enumerate() {
-        let mut raw = loopback_raw(Some(model_path), None);
-        ride_out_host_stalls(&mut raw);
-        raw.zenoh.enabled = Some(true);
-        raw.zenoh.robot = Some((*robot).to_owned());
-        raw.zenoh.scouting = Some(false);
-        raw.zenoh.ros2 = Some(false);
         // Robot a listens on the known endpoint; robot b connects to it: a two-peer fleet
         // the consumer joins through a.
-        if i == 0 {
-            raw.zenoh.listen = Some(vec![endpoint.clone()]);
+        let mut raw = if i == 0 {
+            zenoh_raw(robot, &endpoint)
         } else {
-            raw.zenoh.listen = Some(vec!["tcp/127.0.0.1:0".to_owned()]);
+            let mut raw = zenoh_raw(robot, "tcp/127.0.0.1:0");
             raw.zenoh.connect = Some(vec![endpoint.clone()]);
-        }
+            raw
+        };
+        raw.zenoh.ros2 = Some(false);
         handles.push(Daemon::start(valid(raw)).expect("daemon with [zenoh]"));
     }
     let mut consumer = Consumer::start(&endpoint);
@@ -260,15 +268,9 @@ fn a_zenoh_consumer_that_never_reads_costs_the_fri_loop_nothing() {
     // A raw TCP client that completes no Zenoh handshake and reads nothing, plus a Python
     // consumer that subscribes and is then frozen (SIGSTOP): the daemon must still answer every
     // measurement and deliver every sample to the UDP subscriber.
-    let (_, model_path) = test_model();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut raw = loopback_raw(Some(model_path), None);
-    ride_out_host_stalls(&mut raw);
-    raw.zenoh.enabled = Some(true);
-    raw.zenoh.robot = Some("lwr-stuck".to_owned());
-    raw.zenoh.scouting = Some(false);
-    raw.zenoh.listen = Some(vec![endpoint.clone()]);
+    let raw = zenoh_raw("lwr-stuck", &endpoint);
     let handle = Daemon::start(valid(raw)).expect("daemon with [zenoh]");
     let _silent = std::net::TcpStream::connect(("127.0.0.1", port)).expect("raw TCP client");
     let consumer = Consumer::start(&endpoint);
@@ -310,15 +312,9 @@ fn a_zenoh_consumer_that_never_reads_costs_the_fri_loop_nothing() {
 
 #[test]
 fn a_ros2_consumer_on_rmw_zenoh_keys_decodes_wrench_and_contact_state() {
-    let (_, model_path) = test_model();
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut raw = loopback_raw(Some(model_path), None);
-    ride_out_host_stalls(&mut raw);
-    raw.zenoh.enabled = Some(true);
-    raw.zenoh.robot = Some("lwr-r".to_owned());
-    raw.zenoh.scouting = Some(false);
-    raw.zenoh.listen = Some(vec![endpoint.clone()]);
+    let mut raw = zenoh_raw("lwr-r", &endpoint);
     raw.zenoh.ros2_domain_id = Some(7);
     let handle = Daemon::start(valid(raw)).expect("daemon with [zenoh] ros2");
     let msg = workspace_root().join("ros2/contactd_msgs/msg/ContactState.msg");

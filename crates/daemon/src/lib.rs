@@ -412,9 +412,9 @@ fn zenoh_tap(
     _threads: &mut Threads,
 ) -> Result<Option<tap::OutputTap>, DaemonError> {
     if cfg.zenoh.enabled {
-        return Err(DaemonError::Zenoh {
-            what: "zenoh.enabled".to_owned(),
-            message: "this build of contactd-daemon has no `zenoh` feature".to_owned(),
+        return Err(DaemonError::NotBuilt {
+            key: "zenoh.enabled",
+            feature: "zenoh",
         });
     }
     Ok(None)
