@@ -3,7 +3,7 @@
 //! `SystemTime::now` everywhere else.
 //!
 //! The FRI loop takes its clock as a [`Clock`] value ([`SystemClock`] in the daemon,
-//! [`ManualClock`] in tests, which then drive the watchdog and the latency hand-over without
+//! [`ManualClock`] in tests, which then drive the watchdog and the reply-time stamps without
 //! waiting for real time).
 //!
 //! Contract: both functions read the kernel clock with `clock_gettime` (vDSO, no system call in

@@ -3,7 +3,7 @@
 //!
 //! Contract:
 //! - [`HealthMonitor`] is sans-IO and clock-free: the telemetry thread feeds it one
-//!   [`HealthInput`] per tick (every 50 ms) with the time as a number, and it answers with a
+//!   [`HealthInput`] per tick (every 100 ms) with the time as a number, and it answers with a
 //!   record when one is due: every [`HealthConfig::interval`], and at once when the warning
 //!   level rises (a level falls only at a periodic record, so a flapping input cannot make a
 //!   record per tick). Tests drive it with scripted inputs.

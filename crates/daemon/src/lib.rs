@@ -13,7 +13,7 @@
 //!
 //! ```text
 //!  KRC ──UDP──▶ [fri-rt]  answer first, then push WrenchSample ──rtrb──▶ [classify]
-//!                 │ atomics + histogram hand-over                        │ ClassifiedSample
+//!                 │ atomics + reply-time ring                            │ ClassifiedSample
 //!                 ▼                                                      ├──rtrb──▶ [publish] (tokio, src/publish)
 //!             [telemetry] status line, latency merge, status query      └──rtrb──▶ [record]  (MCAP)
 //! ```
